@@ -1,0 +1,195 @@
+"""SymPy derivation of the closed-form pieces behind jaxsafe's safe ranges.
+
+Every expression the run-time library evaluates is derived here from the
+kinematics of one linear-acceleration interval, never typed in by hand:
+
+* the state inside an interval (acceleration linear in time between two
+  setpoints, velocity quadratic, position cubic), by integration;
+* the velocity extremum inside an interval (where the acceleration crosses 0);
+* the motion under constant jerk (a ramp spanning several intervals);
+* the peak position under a constant braking acceleration;
+* the *careful return*: the velocity lost while the acceleration is brought
+  back from a negative setpoint to exactly 0 at the fastest jerk, landing on
+  0 at a decision step, summed in closed form over the number of steps; and
+  the two quantities solved from it: the lowest crossing setpoint whose careful
+  return keeps the velocity limit (the rebound floor) and the braking
+  acceleration whose worst-case rebound keeps it (the brake floor);
+* the number of careful-return steps each of those needs, solved from the
+  piece boundaries.
+
+Each entry of :data:`PROFILES` is one generated function: a name, its
+arguments (SymPy symbols) and its named outputs. ``codegen.emit_jax`` prints
+them; the same list is what a C emitter prints.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+__all__ = ["Profile", "PROFILES"]
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One generated function: ``name(*args) -> outputs`` (ordered, named)."""
+
+    name: str
+    doc: str
+    args: tuple[sp.Symbol, ...]
+    outputs: tuple[tuple[str, sp.Expr], ...]
+
+
+# Symbols. Units: positions rad, velocities rad/s, accelerations rad/s^2,
+# jerks rad/s^3, times s; ``s`` is the fraction of an interval in [0, 1].
+p0, v0, a0, a1 = sp.symbols("p0 v0 a0 a1", real=True)
+dt = sp.Symbol("dt", positive=True)
+s, t, tau = sp.symbols("s t tau", nonnegative=True)
+jerk = sp.Symbol("jerk", real=True)
+v_lim = sp.Symbol("v_lim", real=True)
+step_jerk = sp.Symbol("step_jerk", positive=True)  # |jerk| * dt: setpoint change per step
+n = sp.Symbol("n", positive=True, integer=True)
+x = sp.Symbol("x", positive=True)  # magnitude of a negative setpoint
+i = sp.Symbol("i", integer=True, nonnegative=True)
+
+
+def _interval_kinematics():
+    """(p, v, a) at time t inside an interval whose setpoints are a0 -> a1."""
+    acc = a0 + (a1 - a0) * t / dt
+    vel = v0 + sp.integrate(acc, (t, 0, t))
+    pos = p0 + sp.integrate(vel, (t, 0, t))
+    return pos, vel, acc
+
+
+def _interval_profiles() -> list[Profile]:
+    pos, vel, acc = _interval_kinematics()
+    at_s = {t: s * dt}
+    state = Profile(
+        "interval_state",
+        "Position, velocity, acceleration at fraction s of an interval a0 -> a1.",
+        (p0, v0, a0, a1, dt, s),
+        (
+            ("pos", sp.expand(pos.subs(at_s))),
+            ("vel", sp.expand(vel.subs(at_s))),
+            ("acc", sp.expand(acc.subs(at_s))),
+        ),
+    )
+    end = Profile(
+        "interval_end",
+        "Position and velocity at the end of an interval a0 -> a1 (the step map).",
+        (p0, v0, a0, a1, dt),
+        (
+            ("pos", sp.factor_terms(sp.expand(pos.subs(t, dt)))),
+            ("vel", sp.factor_terms(sp.expand(vel.subs(t, dt)))),
+        ),
+    )
+    # Velocity is a quadratic in s; its coefficients locate the position extrema.
+    vel_s = sp.Poly(sp.expand(vel.subs(at_s)), s)
+    quad, lin, const = (vel_s.coeff_monomial(s**k) for k in (2, 1, 0))
+    coeffs = Profile(
+        "interval_velocity_coeffs",
+        "Coefficients (c2, c1, c0) of the velocity v(s) = c2 s^2 + c1 s + c0.",
+        (v0, a0, a1, dt),
+        (("c2", quad), ("c1", lin), ("c0", const)),
+    )
+    # Velocity extremum: where the acceleration crosses zero.
+    s_star = sp.solve(sp.Eq(acc.subs(at_s), 0), s)[0]
+    v_star = v0 + sp.simplify(vel.subs(at_s).subs(s, s_star) - v0)
+    extremum = Profile(
+        "interval_velocity_extremum",
+        "Velocity where the acceleration crosses zero inside an interval (a0 != a1).",
+        (v0, a0, a1, dt),
+        (("vel", v_star),),
+    )
+    return [state, end, coeffs, extremum]
+
+
+def _ramp_profiles() -> list[Profile]:
+    acc = a0 + jerk * tau
+    vel = v0 + sp.integrate(acc, (tau, 0, tau))
+    pos = p0 + sp.integrate(vel, (tau, 0, tau))
+    ramp = Profile(
+        "ramp_state",
+        "State after time tau of constant jerk from (p0, v0, a0).",
+        (p0, v0, a0, jerk, tau),
+        (("pos", sp.expand(pos)), ("vel", sp.expand(vel)), ("acc", sp.expand(acc))),
+    )
+    # Constant acceleration a0 < 0 from velocity v0 > 0: the position where v = 0.
+    t_stop = sp.solve(sp.Eq(vel.subs(jerk, 0), 0), tau)[0]
+    hold = Profile(
+        "hold_peak",
+        "Peak position under constant acceleration a0 < 0 from velocity v0 > 0.",
+        (p0, v0, a0),
+        (("pos", sp.simplify(pos.subs(jerk, 0).subs(tau, t_stop))),),
+    )
+    return [ramp, hold]
+
+
+def _careful_drop(mag: sp.Expr) -> sp.Expr:
+    """Velocity lost (rad/s) while a setpoint -mag returns to exactly 0.
+
+    The return takes n steps: setpoints -mag + k * step_jerk for k < n, then 0,
+    with (n - 1) * step_jerk < mag <= n * step_jerk; each interval loses dt
+    times the mean of its two setpoints.
+    """
+    ramp = sp.summation(((-mag + i * step_jerk) + (-mag + (i + 1) * step_jerk)) / 2, (i, 0, n - 2))
+    last = (-mag + (n - 1) * step_jerk + 0) / 2
+    return -dt * sp.simplify(ramp + last)
+
+
+def _rebound_profiles() -> list[Profile]:
+    # Rebound floor: a crossing interval a0 -> -x starts at velocity v0; after
+    # it, the careful return. The lowest velocity reached is at the end.
+    trough = v0 + dt * (a0 - x) / 2 - _careful_drop(x)
+    x_sol = sp.solve(sp.Eq(trough, v_lim), x)[0]
+    # The piece n is right when x_sol <= n * step_jerk; at equality solve for the
+    # margin D = (v0 + dt a0 / 2 - v_lim) / dt, then for n.
+    margin = sp.Symbol("margin", nonnegative=True)
+    x_of_margin = sp.simplify(x_sol.subs(v0, v_lim + dt * margin - dt * a0 / 2))
+    n_real = sp.Symbol("n_real", positive=True)
+    n_boundary = [
+        r for r in sp.solve(sp.Eq(x_of_margin.subs(n, n_real), n_real * step_jerk), n_real)
+        if r.subs({margin: 1, step_jerk: 1}).is_positive
+    ][0]
+    rebound = Profile(
+        "rebound_floor",
+        "Magnitude x of the lowest crossing setpoint -x whose careful return keeps v >= v_lim,"
+        " for a return of n steps; margin = (v0 + dt a0 / 2 - v_lim) / dt.",
+        (margin, step_jerk, n),
+        (("mag", sp.simplify(x_of_margin)),),
+    )
+    rebound_steps = Profile(
+        "rebound_floor_steps_real",
+        "Real-valued number of careful-return steps for the rebound floor (take the ceiling).",
+        (margin, step_jerk),
+        (("n", sp.simplify(n_boundary)),),
+    )
+    # Brake floor: braking at -b while v crosses 0 inside an interval leaves at
+    # most dt * b of negative velocity; the careful return from -b loses more.
+    b = sp.Symbol("b", positive=True)
+    worst = -dt * b - _careful_drop(b)
+    b_sol = sp.solve(sp.Eq(worst, v_lim), b)[0]
+    b_boundary = [
+        r for r in sp.solve(sp.Eq(b_sol.subs(n, n_real), n_real * step_jerk), n_real)
+        if r.subs({v_lim: -1, step_jerk: 1, dt: 1}).is_positive
+    ][0]
+    brake = Profile(
+        "brake_floor",
+        "Braking magnitude b whose worst rebound (dt * b, then a careful return of n steps)"
+        " just keeps v >= v_lim (v_lim < 0).",
+        (v_lim, step_jerk, dt, n),
+        (("mag", sp.simplify(b_sol)),),
+    )
+    brake_steps = Profile(
+        "brake_floor_steps_real",
+        "Real-valued number of careful-return steps for the brake floor (take the ceiling).",
+        (v_lim, step_jerk, dt),
+        (("n", sp.simplify(b_boundary)),),
+    )
+    return [rebound, rebound_steps, brake, brake_steps]
+
+
+PROFILES: tuple[Profile, ...] = tuple(
+    _interval_profiles() + _ramp_profiles() + _rebound_profiles()
+)

@@ -1,0 +1,42 @@
+"""jaxsafe: safe acceleration ranges for learning robot motions in JAX.
+
+A policy outputs one scalar per joint in [-1, 1]; it is mapped linearly onto
+the range of next acceleration setpoints that keeps position, velocity,
+acceleration and jerk limits at every instant (Kiemel & Kroeger, ICRA 2021,
+with continuous-time guarantees).
+"""
+
+from jaxsafe.kinematics import IntervalExtrema, interpolate, interval_extrema, step
+from jaxsafe.limits import JointLimits
+from jaxsafe.ranges import (
+    Status,
+    acceleration_to_action,
+    action_to_acceleration,
+    safe_acceleration_range,
+    safe_acceleration_range_with_status,
+    safe_position_range,
+    safe_velocity_range,
+)
+from jaxsafe.rollout import Trajectory, rollout
+from jaxsafe.violations import Violations, trajectory_violations
+
+__all__ = [
+    "JointLimits",
+    "Status",
+    "safe_acceleration_range",
+    "safe_acceleration_range_with_status",
+    "safe_velocity_range",
+    "safe_position_range",
+    "action_to_acceleration",
+    "acceleration_to_action",
+    "step",
+    "interpolate",
+    "interval_extrema",
+    "IntervalExtrema",
+    "rollout",
+    "Trajectory",
+    "trajectory_violations",
+    "Violations",
+]
+
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""Generated modules (written by codegen; never edit by hand)."""

@@ -1,0 +1,363 @@
+"""Safe ranges for the next acceleration setpoint of each joint.
+
+Given a joint state ``(pos, vel, acc)`` at a decision step and ``dt`` (s)
+between steps, :func:`safe_acceleration_range` returns ``(acc_lo, acc_hi)``
+such that every next setpoint in the range keeps the joint inside all its
+limits *in continuous time* over the coming interval, and leaves it in a state
+from which a safe range exists again.
+
+How the upper end is found (the lower end is the same computation on the
+mirrored joint, ``-pos, -vel, -acc`` with the limits swapped and negated):
+a candidate ``x`` for the next setpoint is accepted when the interval to it
+and a certificate continuation after it stay below ``vel_max`` and
+``pos_max`` at every instant:
+
+* velocity certificate: the acceleration ramps down at the fastest jerk; in
+  the interval where it crosses zero it goes no lower than the *rebound
+  floor*, the lowest setpoint from which a careful return (ramp back to exactly
+  0 at the fastest jerk) still keeps ``vel >= vel_min``; its peak is exact;
+* position certificate: the acceleration ramps down at the fastest jerk to the
+  *brake floor* ``-b`` and holds it until the velocity crosses zero; ``b`` is
+  the largest braking whose worst rebound keeps ``vel >= vel_min``; the peak
+  position is the exact maximum of the cubic pieces.
+
+Each residual is monotone in ``x``; the largest accepted ``x`` inside the jerk
+and acceleration bounds is found by a bracketing root finder that only ever
+returns an accepted point, so the guarantee does not depend on convergence
+(convergence only affects how tight the range is). Gradients use the implicit
+function theorem at the root (:func:`jax.custom_jvp`).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsafe._generated import kinematics as gen
+from jaxsafe.kinematics import interval_extrema, safe_sqrt, step
+from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
+
+__all__ = [
+    "Status",
+    "safe_acceleration_range",
+    "safe_acceleration_range_with_status",
+    "safe_velocity_range",
+    "safe_position_range",
+    "action_to_acceleration",
+    "acceleration_to_action",
+]
+
+
+class Status:
+    """Bit flags returned per joint by :func:`safe_acceleration_range_with_status`.
+
+    ``OK``: the range is safe. ``UPPER_UNRECOVERABLE`` / ``LOWER_UNRECOVERABLE``:
+    no setpoint keeps an upper / lower limit (the state was already outside
+    what is recoverable); the range collapses to the strongest correction the
+    jerk allows. ``EMPTY``: each side alone is recoverable but not both;
+    the range collapses to their midpoint. ``NONFINITE``: an input was NaN or
+    infinite; the range collapses to the current acceleration clipped into
+    the acceleration limits (0 if that is not finite either).
+    """
+
+    OK = 0
+    UPPER_UNRECOVERABLE = 1
+    LOWER_UNRECOVERABLE = 2
+    EMPTY = 4
+    NONFINITE = 8
+
+
+# Bracketing iterations of the root finder (bisection and Illinois steps
+# alternate). Bisection alone guarantees a bracket of 2^-15 of the jerk-feasible
+# width after 30; the Illinois steps converge superlinearly where the residual
+# is smooth (benchmarks/tightness.py measures what is left).
+SOLVER_ITERATIONS = 30
+
+# The root finder accepts a candidate only when its worst residual (a violation
+# as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
+# <= 0. A state is flagged unrecoverable only when even the strongest
+# correction has a residual above this tolerance: re-evaluating the same
+# accepted continuation one step later rounds differently (a few dozen
+# operations), and a state exactly on a limit (at rest at pos_max) must not be
+# flagged. The tolerance bounds the violation a flagged-free run can reach; it is far below
+# the guarantee checked by the tests (1e-9 of the span in float64, 1e-4 in
+# float32).
+FEASIBILITY_TOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
+                   np.dtype(np.float64): 64 * float(np.finfo(np.float64).eps)}
+
+
+class _Side(NamedTuple):
+    """One side of a joint's limits, seen as an upper side (mirrored for lower)."""
+
+    p_lim: jnp.ndarray  # upper position limit (finite placeholder if continuous)
+    p_finite: jnp.ndarray  # bool: the position limit exists
+    p_scale: jnp.ndarray  # position span (1 if continuous)
+    v_lim: jnp.ndarray  # upper velocity limit
+    v_opp: jnp.ndarray  # the opposite (lower) velocity limit, < 0
+    v_scale: jnp.ndarray  # velocity span
+    a_min: jnp.ndarray  # acceleration floor (< 0)
+    a_max: jnp.ndarray  # acceleration ceiling (> 0)
+    j_dn: jnp.ndarray  # largest setpoint decrease per step, |jerk_min| dt
+    j_up: jnp.ndarray  # largest setpoint increase per step, jerk_max dt
+    brake: jnp.ndarray  # brake floor magnitude b (position certificate)
+
+
+def _make_side(p_lim, p_opp, v_lim, v_opp, a_min, a_max, j_dn, j_up, dt) -> _Side:
+    p_finite = jnp.isfinite(p_lim)
+    span = p_lim - p_opp
+    p_scale = jnp.where(jnp.isfinite(span), span, 1.0)
+    steps = jnp.maximum(jnp.ceil(gen.brake_floor_steps_real(v_opp, j_up, dt)), 1.0)
+    brake = jnp.minimum(-a_min, gen.brake_floor(v_opp, j_up, dt, steps))
+    return _Side(jnp.where(p_finite, p_lim, 0.0), p_finite, p_scale, v_lim, v_opp,
+                 v_lim - v_opp, a_min, a_max, j_dn, j_up, brake)
+
+
+def _sides(limits: JointLimits, dt, dtype) -> tuple[_Side, _Side]:
+    f = {k: jnp.asarray(v, dtype) for k, v in vars(limits).items()}
+    dt = jnp.asarray(dt, dtype)
+    j_dn, j_up = -f["jerk_min"] * dt, f["jerk_max"] * dt
+    upper = _make_side(f["pos_max"], f["pos_min"], f["vel_max"], f["vel_min"],
+                       f["acc_min"], f["acc_max"], j_dn, j_up, dt)
+    lower = _make_side(-f["pos_min"], -f["pos_max"], -f["vel_min"], -f["vel_max"],
+                       -f["acc_max"], -f["acc_min"], j_up, j_dn, dt)
+    return upper, lower
+
+
+def _velocity_certificate_peak(side: _Side, dt, vel1, x):
+    """Peak velocity after setpoint ``x`` under the velocity certificate."""
+    xp = jnp.where(x > 0, x, side.j_dn)  # positive placeholder where x <= 0
+    m = jnp.maximum(jnp.ceil(xp / side.j_dn), 1.0)
+    a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
+    v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
+    margin = jnp.maximum((v_m + dt * a_m / 2.0 - side.v_opp) / dt, 0.0)
+    steps = jnp.maximum(jnp.ceil(gen.rebound_floor_steps_real(margin, side.j_up)), 1.0)
+    floor = -gen.rebound_floor(margin, side.j_up, steps)
+    cross = jnp.minimum(jnp.maximum(jnp.maximum(a_m - side.j_dn, side.a_min), floor), 0.0)
+    cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
+    peak = gen.interval_velocity_extremum(v_m, a_m, cross, dt)
+    return jnp.where(x > 0, peak, vel1)
+
+
+def _position_certificate_peak(side: _Side, dt, pos1, vel1, x):
+    """Peak position after setpoint ``x`` under the position certificate."""
+    b = side.brake
+    jerk = side.j_dn / dt
+    n_ramp = jnp.maximum(jnp.floor((x + b) / side.j_dn), 0.0)
+    t_ramp = n_ramp * dt
+    # Stage 1: straight ramp from x at -jerk for n_ramp intervals.
+    disc = x * x + 2.0 * jerk * vel1
+    sq = safe_sqrt(disc)
+    denom = jnp.where(sq - x > 0, sq - x, 1.0)
+    t_root = jnp.where(x >= 0, (x + sq) / jerk, 2.0 * vel1 / denom)
+    t_root = jnp.clip(jnp.where(disc >= 0, t_root, 0.0), 0.0, t_ramp)
+    p_stage1 = gen.ramp_state(pos1, vel1, x, -jerk, t_root)[0]
+    p_r, v_r, _ = gen.ramp_state(pos1, vel1, x, -jerk, t_ramp)
+    a_r = x - n_ramp * side.j_dn
+    # Stage 2: the partial interval onto the floor (or up to it, if x < -b).
+    y = jnp.where(x >= -b, -b, jnp.minimum(-b, x + side.j_up))
+    p_stage2 = interval_extrema(p_r, v_r, a_r, y, dt).pos_max
+    # Stage 3: hold the floor until the velocity crosses zero.
+    p_h, v_h = step(p_r, v_r, a_r, y, dt)
+    p_stage3 = jnp.where(v_h > 0, gen.hold_peak(p_h, v_h, y), p_h)
+    return jnp.maximum(jnp.maximum(p_stage1, p_stage2), p_stage3)
+
+
+def _residual(side: _Side, dt, pos, vel, acc, x):
+    """Worst upper-limit violation of candidate ``x``, as a fraction of the span."""
+    ext = interval_extrema(pos, vel, acc, x, dt)
+    pos1, vel1 = step(pos, vel, acc, x, dt)
+    v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, vel1, x))
+    p_peak = jnp.maximum(ext.pos_max, _position_certificate_peak(side, dt, pos1, vel1, x))
+    r_vel = (v_peak - side.v_lim) / side.v_scale
+    r_pos = jnp.where(side.p_finite, (p_peak - side.p_lim) / side.p_scale, -1.0)
+    return jnp.maximum(r_vel, r_pos)
+
+
+def _bounds(side: _Side, acc):
+    """Jerk- and acceleration-feasible setpoints ``[bottom, top]``."""
+    top = jnp.minimum(acc + side.j_up, side.a_max)
+    bottom = jnp.minimum(jnp.maximum(acc - side.j_dn, side.a_min), top)
+    return bottom, top
+
+
+def _solve(side: _Side, dt, pos, vel, acc):
+    """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom."""
+    tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
+
+    def g(x):
+        return _residual(side, dt, pos, vel, acc, x)
+
+    bottom, top = _bounds(side, acc)
+    g_bot, g_top = g(bottom), g(top)
+
+    def body(k, carry):
+        xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
+        # Odd iterations: Illinois (regula falsi); even ones: bisection, so the
+        # bracket at least halves every two iterations even where the residual
+        # is flat or kinked.
+        secant = xh - gh * (xh - xl) / (gh - gl)
+        x = jnp.clip(jnp.where(k % 2 == 1, secant, 0.5 * (xl + xh)), xl, xh)
+        gx = g(x)
+        ok = gx <= 0
+        # Illinois: halve the weight of an end that was kept twice in a row.
+        gh_new = jnp.where(ok & (last == 1), gh / 2.0, gh)
+        gl_new = jnp.where(~ok & (last == -1), gl / 2.0, gl)
+        return (jnp.where(ok, x, xl), jnp.where(ok, gx, gl_new),
+                jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
+                jnp.where(ok, 1, -1).astype(jnp.int32))
+
+    # The root finder accepts only g <= 0; the bottom is flagged infeasible only
+    # beyond the rounding tolerance, so re-evaluating an accepted continuation
+    # one step later (same motion, other rounding) never flags it.
+    bracketed = (g_bot <= 0) & (g_top > 0)
+    gl0 = jnp.where(bracketed, g_bot, -1.0)
+    gh0 = jnp.where(bracketed, g_top, 1.0)
+    carry = (bottom, gl0, top, gh0, jnp.zeros(bottom.shape, jnp.int32))
+    xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry)[0]
+    infeasible = g_bot > tol
+    case = jnp.where(g_top <= 0, 1, jnp.where(g_bot > 0, 2, 0))
+    x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, xl))
+    return x, infeasible, case
+
+
+@jax.custom_jvp
+def _upper_end(side: _Side, dt, pos, vel, acc):
+    x, infeasible, _ = _solve(side, dt, pos, vel, acc)
+    return x, infeasible.astype(x.dtype)
+
+
+@_upper_end.defjvp
+def _upper_end_jvp(primals, tangents):
+    side, dt, pos, vel, acc = primals
+    x, infeasible, case = _solve(side, dt, pos, vel, acc)
+    _, (t_bot, t_top) = jax.jvp(lambda s, a: _bounds(s, a), (side, acc), (tangents[0], tangents[4]))
+    # Implicit function theorem at the root: dg = g_x dx + g_args d(args) = 0.
+    _, g_args = jax.jvp(lambda *args: _residual(*args, x), primals, tangents)
+    _, g_x = jax.jvp(lambda y: _residual(side, dt, pos, vel, acc, y), (x,), (jnp.ones_like(x),))
+    slope_ok = g_x > 0
+    t_root = jnp.where(slope_ok, -g_args / jnp.where(slope_ok, g_x, 1.0), 0.0)
+    t_x = jnp.where(case == 1, t_top, jnp.where(case == 2, t_bot, t_root))
+    return (x, infeasible.astype(x.dtype)), (t_x, jnp.zeros_like(x))
+
+
+def _check_inputs(limits: JointLimits, dt, **state) -> None:
+    """Eager validation (outside jit): types, dt, and broadcastable shapes."""
+    if not isinstance(limits, JointLimits):
+        raise ValueError(f"limits must be a JointLimits, got {type(limits).__name__}")
+    _check_dt(dt)
+    shapes = {name: np.shape(value) for name, value in state.items()}
+    shapes["dt"] = np.shape(dt)
+    shapes["limits"] = np.broadcast_shapes(*(np.shape(v) for v in vars(limits).values()))
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        desc = ", ".join(f"{k}{v}" for k, v in shapes.items())
+        raise ValueError(f"shapes do not broadcast: {desc}") from None
+    for name, value in state.items():
+        if _is_concrete(value) and not np.issubdtype(np.asarray(value).dtype, np.number):
+            raise ValueError(f"{name} must be numeric, got dtype {np.asarray(value).dtype}")
+
+
+def _float_dtype(*xs):
+    dtype = jnp.result_type(*xs)
+    return dtype if jnp.issubdtype(dtype, jnp.floating) else jnp.result_type(float)
+
+
+def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
+    """Safe range of the next acceleration setpoint, and a status per joint.
+
+    Args:
+      limits: :class:`JointLimits`, fields broadcastable to ``(..., n_joints)``.
+      dt: time between decision steps (s), scalar or broadcastable array, > 0.
+      pos, vel, acc: the joint state at the current decision step (rad, rad/s,
+        rad/s^2), broadcastable to ``(..., n_joints)``.
+
+    Returns:
+      ``(acc_lo, acc_hi, status)``: any setpoint in ``[acc_lo, acc_hi]``
+      reached linearly over ``dt`` keeps every limit at every instant of the
+      interval and leaves a state whose range is again non-empty, as long as
+      ``status == Status.OK``; otherwise see :class:`Status`. The dtype
+      follows the state (float32 or float64); ``status`` is int32.
+    """
+    _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
+    dtype = _float_dtype(pos, vel, acc)
+    pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
+    dt = jnp.asarray(dt, dtype)
+    upper, lower = _sides(limits, dt, dtype)
+    shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
+    pos, vel, acc, dt = (jnp.broadcast_to(v, shape) for v in (pos, vel, acc, dt))
+    upper, lower = (jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), s)
+                    for s in (upper, lower))
+
+    finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
+    pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
+    hi, bad_hi = _upper_end(upper, dt, pos_s, vel_s, acc_s)
+    neg_lo, bad_lo = _upper_end(lower, dt, -pos_s, -vel_s, -acc_s)
+    lo = -neg_lo
+    bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
+    empty = (lo > hi) & ~bad_hi & ~bad_lo
+
+    # Recovery: where a side is unrecoverable its solver already returned the
+    # strongest correction (the jerk-limited bottom for the upper side).
+    both = bad_hi & bad_lo
+    recovery = jnp.where(bad_hi, hi, lo)
+    recovery = jnp.where(both, jnp.where(vel_s > 0, hi, lo), recovery)
+    recovery = jnp.where(empty, 0.5 * (lo + hi), recovery)
+    collapse = bad_hi | bad_lo | empty
+    lo = jnp.where(collapse, recovery, lo)
+    hi = jnp.where(collapse, recovery, hi)
+
+    fallback = jnp.clip(jnp.where(jnp.isfinite(acc), acc, 0.0), -lower.a_max, upper.a_max)
+    lo = jnp.where(finite, lo, fallback)
+    hi = jnp.where(finite, hi, fallback)
+    status = (bad_hi.astype(jnp.int32) * Status.UPPER_UNRECOVERABLE
+              + bad_lo.astype(jnp.int32) * Status.LOWER_UNRECOVERABLE
+              + empty.astype(jnp.int32) * Status.EMPTY)
+    status = jnp.where(finite, status, Status.NONFINITE)
+    return lo, hi, status
+
+
+def safe_acceleration_range(limits: JointLimits, dt, pos, vel, acc):
+    """Safe range ``(acc_lo, acc_hi)`` of the next acceleration setpoint (rad/s^2).
+
+    See :func:`safe_acceleration_range_with_status` for arguments and the
+    guarantee; this variant drops the status.
+    """
+    lo, hi, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc)
+    return lo, hi
+
+
+def safe_velocity_range(limits: JointLimits, dt, pos, vel, acc):
+    """Safe range of the velocity at the next decision step (rad/s).
+
+    The next velocity ``vel + dt (acc + acc_next) / 2`` is increasing and affine
+    in the setpoint, so mapping an action linearly over this range is the same
+    as mapping it over the acceleration range (paper, section IV-C).
+    """
+    lo, hi = safe_acceleration_range(limits, dt, pos, vel, acc)
+    return step(pos, vel, acc, lo, dt)[1], step(pos, vel, acc, hi, dt)[1]
+
+
+def safe_position_range(limits: JointLimits, dt, pos, vel, acc):
+    """Safe range of the position at the next decision step (rad); see above."""
+    lo, hi = safe_acceleration_range(limits, dt, pos, vel, acc)
+    return step(pos, vel, acc, lo, dt)[0], step(pos, vel, acc, hi, dt)[0]
+
+
+def action_to_acceleration(action, acc_lo, acc_hi):
+    """Paper eq. (5): ``acc_lo + (1 + action) / 2 (acc_hi - acc_lo)``.
+
+    ``action`` is clipped into [-1, 1] first, so any policy output is safe.
+    """
+    action = jnp.clip(action, -1.0, 1.0)
+    return acc_lo + 0.5 * (1.0 + action) * (acc_hi - acc_lo)
+
+
+def acceleration_to_action(acc_next, acc_lo, acc_hi):
+    """Inverse of :func:`action_to_acceleration`; 0 where the range is a point."""
+    width = acc_hi - acc_lo
+    ok = width > 0
+    return jnp.where(ok, 2.0 * (acc_next - acc_lo) / jnp.where(ok, width, 1.0) - 1.0, 0.0)

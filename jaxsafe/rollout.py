@@ -1,0 +1,68 @@
+"""Roll a joint trajectory forward through the safe range with ``lax.scan``."""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxsafe.kinematics import step
+from jaxsafe.limits import JointLimits
+from jaxsafe.ranges import action_to_acceleration, safe_acceleration_range_with_status
+
+__all__ = ["Trajectory", "rollout"]
+
+
+class Trajectory(NamedTuple):
+    """A rollout of ``num_steps`` decision steps.
+
+    ``pos``, ``vel``, ``acc``: ``(num_steps + 1, ...)``, the state at every
+    decision step, the initial one first. ``acc_lo``, ``acc_hi``, ``action``,
+    ``status``: ``(num_steps, ...)``, the safe range computed at each step, the
+    action taken and the range's status.
+    """
+
+    pos: jnp.ndarray
+    vel: jnp.ndarray
+    acc: jnp.ndarray
+    acc_lo: jnp.ndarray
+    acc_hi: jnp.ndarray
+    action: jnp.ndarray
+    status: jnp.ndarray
+
+
+Policy = Callable[[jax.Array, jnp.ndarray, jnp.ndarray, jnp.ndarray], jnp.ndarray]
+
+
+def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
+            policy: Policy | None = None, num_steps: int | None = None,
+            key: jax.Array | None = None) -> Trajectory:
+    """Generate a trajectory whose every setpoint lies in the safe range.
+
+    Give either ``actions`` (``(num_steps, ...)`` in [-1, 1]) or a ``policy``
+    ``policy(key, pos, vel, acc) -> action`` with ``num_steps`` and ``key``
+    (a fresh subkey is split off per step). Each action is mapped onto the
+    safe range with :func:`action_to_acceleration`.
+    """
+    if (actions is None) == (policy is None):
+        raise ValueError("give exactly one of actions or policy")
+    if policy is not None and (num_steps is None or key is None):
+        raise ValueError("a policy needs num_steps and key")
+    dtype = jnp.result_type(pos, vel, acc, float)
+    pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
+    # Validate eagerly once; inside the scan everything is traced.
+    safe_acceleration_range_with_status(limits, dt, pos, vel, acc)
+
+    def one_step(state, inputs):
+        p, v, a = state
+        lo, hi, status = safe_acceleration_range_with_status(limits, dt, p, v, a)
+        action = inputs if policy is None else policy(inputs, p, v, a)
+        a_next = action_to_acceleration(jnp.asarray(action, dtype), lo, hi)
+        p_next, v_next = step(p, v, a, a_next, dt)
+        return (p_next, v_next, a_next), (p_next, v_next, a_next, lo, hi, action, status)
+
+    xs = jnp.asarray(actions, dtype) if policy is None else jax.random.split(key, num_steps)
+    _, (p, v, a, lo, hi, action, status) = jax.lax.scan(one_step, (pos, vel, acc), xs)
+    cat = lambda x0, xs: jnp.concatenate([jnp.broadcast_to(x0, xs.shape[1:])[None], xs])
+    return Trajectory(cat(pos, p), cat(vel, v), cat(acc, a), lo, hi, action, status)
