@@ -78,7 +78,7 @@ SOLVER_ITERATIONS = 30
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
-# <= 0. A state is flagged unrecoverable only when even the strongest
+# <= tol / 2. A state is flagged unrecoverable only when even the strongest
 # correction has a residual above this tolerance: re-evaluating the same
 # accepted continuation one step later rounds differently (a few dozen
 # operations), and a state exactly on a limit (at rest at pos_max) must not be
@@ -186,12 +186,23 @@ def _bounds(side: _Side, acc):
 def _solve(side: _Side, dt, pos, vel, acc):
     """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom."""
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
+    bottom, top = _bounds(side, acc)
 
-    def g(x):
+    def r(x):
         return _residual(side, dt, pos, vel, acc, x)
 
-    bottom, top = _bounds(side, acc)
-    g_bot, g_top = g(bottom), g(top)
+    # Accepted: residual <= max(tol / 2, residual of the bottom); flagged: the
+    # bottom's residual > tol. A state on a limit carries a rounding-level
+    # residual that no setpoint can remove (re-evaluating an accepted
+    # continuation one step later rounds differently); such a state is neither
+    # flagged nor denied the setpoints that do no worse than the bottom.
+    r_bot = r(bottom)
+    level = jnp.maximum(0.5 * tol, r_bot)
+
+    def g(x):  # accepted where g <= 0
+        return r(x) - level
+
+    g_bot, g_top = r_bot - level, g(top)
 
     def body(k, carry):
         xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
@@ -209,16 +220,13 @@ def _solve(side: _Side, dt, pos, vel, acc):
                 jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
                 jnp.where(ok, 1, -1).astype(jnp.int32))
 
-    # The root finder accepts only g <= 0; the bottom is flagged infeasible only
-    # beyond the rounding tolerance, so re-evaluating an accepted continuation
-    # one step later (same motion, other rounding) never flags it.
     bracketed = (g_bot <= 0) & (g_top > 0)
     gl0 = jnp.where(bracketed, g_bot, -1.0)
     gh0 = jnp.where(bracketed, g_top, 1.0)
     carry = (bottom, gl0, top, gh0, jnp.zeros(bottom.shape, jnp.int32))
     xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry)[0]
-    infeasible = g_bot > tol
-    case = jnp.where(g_top <= 0, 1, jnp.where(g_bot > 0, 2, 0))
+    infeasible = r_bot > tol
+    case = jnp.where(infeasible, 2, jnp.where(g_top <= 0, 1, 0))
     x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, xl))
     return x, infeasible, case
 
