@@ -126,15 +126,21 @@ def _sides(limits: JointLimits, dt, dtype) -> tuple[_Side, _Side]:
     return upper, lower
 
 
+def _rebound_floor(side: _Side, dt, vel, acc):
+    """Lowest next setpoint (<= 0) after ``acc`` at velocity ``vel`` whose
+    careful return to acceleration 0 keeps ``vel >= v_opp`` (0 if none)."""
+    margin = jnp.maximum((vel + dt * acc / 2.0 - side.v_opp) / dt, 0.0)
+    steps = jnp.maximum(jnp.ceil(gen.rebound_floor_steps_real(margin, side.j_up)), 1.0)
+    return -gen.rebound_floor(margin, side.j_up, steps)
+
+
 def _velocity_certificate_peak(side: _Side, dt, vel1, x):
     """Peak velocity after setpoint ``x`` under the velocity certificate."""
     xp = jnp.where(x > 0, x, side.j_dn)  # positive placeholder where x <= 0
     m = jnp.maximum(jnp.ceil(xp / side.j_dn), 1.0)
     a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
     v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
-    margin = jnp.maximum((v_m + dt * a_m / 2.0 - side.v_opp) / dt, 0.0)
-    steps = jnp.maximum(jnp.ceil(gen.rebound_floor_steps_real(margin, side.j_up)), 1.0)
-    floor = -gen.rebound_floor(margin, side.j_up, steps)
+    floor = _rebound_floor(side, dt, v_m, a_m)
     cross = jnp.minimum(jnp.maximum(jnp.maximum(a_m - side.j_dn, side.a_min), floor), 0.0)
     cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
     peak = gen.interval_velocity_extremum(v_m, a_m, cross, dt)
@@ -165,6 +171,25 @@ def _position_certificate_peak(side: _Side, dt, pos1, vel1, x):
     return jnp.maximum(jnp.maximum(p_stage1, p_stage2), p_stage3)
 
 
+def _certificate_tail(side: _Side, dt, vel, acc):
+    """The next setpoint both certificates continue with from state ``(vel, acc)``.
+
+    Position certificate: ramp down to the brake floor and hold it. Velocity
+    certificate: ramp down; on crossing zero go no lower than the rebound
+    floor; once negative, return carefully to 0. The smaller of the two keeps
+    both (each residual grows with the setpoint).
+    """
+    b = side.brake
+    pos_next = jnp.where(acc >= -b, jnp.maximum(acc - side.j_dn, -b),
+                         jnp.minimum(-b, acc + side.j_up))
+    floor = _rebound_floor(side, dt, vel, acc)
+    ramp = acc - side.j_dn
+    crossing = jnp.minimum(jnp.maximum(jnp.maximum(ramp, side.a_min), floor), 0.0)
+    vel_next = jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
+                         jnp.minimum(acc + side.j_up, 0.0))
+    return jnp.minimum(pos_next, vel_next)
+
+
 def _residual(side: _Side, dt, pos, vel, acc, x):
     """Worst upper-limit violation of candidate ``x``, as a fraction of the span."""
     ext = interval_extrema(pos, vel, acc, x, dt)
@@ -191,13 +216,14 @@ def _solve(side: _Side, dt, pos, vel, acc):
     def r(x):
         return _residual(side, dt, pos, vel, acc, x)
 
-    # Accepted: residual <= max(tol / 2, residual of the bottom); flagged: the
-    # bottom's residual > tol. A state on a limit carries a rounding-level
-    # residual that no setpoint can remove (re-evaluating an accepted
-    # continuation one step later rounds differently); such a state is neither
-    # flagged nor denied the setpoints that do no worse than the bottom.
+    # Accepted: residual <= max(tol / 2, residual of the certificate's own next
+    # setpoint); flagged: the bottom's residual > tol. A setpoint accepted at
+    # the previous step promised this certificate tail; re-evaluated here from
+    # the rounded state it may exceed tol / 2 by rounding, and rejecting it
+    # could leave no setpoint that both sides accept. The level can grow only
+    # by that rounding per step, never by a choice of setpoint.
     r_bot = r(bottom)
-    level = jnp.maximum(0.5 * tol, r_bot)
+    level = jnp.maximum(0.5 * tol, r(jnp.clip(_certificate_tail(side, dt, vel, acc), bottom, top)))
 
     def g(x):  # accepted where g <= 0
         return r(x) - level

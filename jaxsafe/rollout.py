@@ -51,8 +51,10 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
         raise ValueError("a policy needs num_steps and key")
     dtype = jnp.result_type(pos, vel, acc, float)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
-    # Validate eagerly once; inside the scan everything is traced.
-    safe_acceleration_range_with_status(limits, dt, pos, vel, acc)
+    # Validate eagerly once (inside the scan everything is traced), and carry
+    # the state at the full broadcast shape of state, limits and dt.
+    lo0, _, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc)
+    pos, vel, acc = (jnp.broadcast_to(v, lo0.shape) for v in (pos, vel, acc))
 
     def one_step(state, inputs):
         p, v, a = state
@@ -64,5 +66,5 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
 
     xs = jnp.asarray(actions, dtype) if policy is None else jax.random.split(key, num_steps)
     _, (p, v, a, lo, hi, action, status) = jax.lax.scan(one_step, (pos, vel, acc), xs)
-    cat = lambda x0, xs: jnp.concatenate([jnp.broadcast_to(x0, xs.shape[1:])[None], xs])
+    cat = lambda x0, xs: jnp.concatenate([x0[None], xs])
     return Trajectory(cat(pos, p), cat(vel, v), cat(acc, a), lo, hi, action, status)

@@ -61,6 +61,7 @@ def trajectory_violations(limits: JointLimits, dt, pos, vel, acc, acc_next_seq) 
         )
         return (p1, v1, a_next), out
 
-    init = tuple(jnp.asarray(x, dtype) for x in (pos, vel, acc))
-    _, per_step = jax.lax.scan(body, init, jnp.asarray(acc_next_seq, dtype))
+    seq = jnp.asarray(acc_next_seq, dtype)
+    init = tuple(jnp.broadcast_to(jnp.asarray(x, dtype), seq.shape[1:]) for x in (pos, vel, acc))
+    _, per_step = jax.lax.scan(body, init, seq)
     return Violations(*(jnp.max(x, axis=0) for x in per_step))
