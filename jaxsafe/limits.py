@@ -31,6 +31,12 @@ IIWA7 = {
 }
 
 
+def _as_float_array(value) -> np.ndarray:
+    """A numpy array of at least float32 (ints and lists become floating)."""
+    arr = np.asarray(value)
+    return arr.astype(np.result_type(arr.dtype, np.float32))
+
+
 def _is_concrete(value: Any) -> bool:
     return not isinstance(value, jax.core.Tracer)
 
@@ -60,8 +66,7 @@ class JointLimits:
         values = dict(pos_min=pos_min, pos_max=pos_max, vel_min=vel_min, vel_max=vel_max,
                       acc_min=acc_min, acc_max=acc_max, jerk_min=jerk_min, jerk_max=jerk_max)
         if all(_is_concrete(v) for v in values.values()):
-            values = {k: np.asarray(v, dtype=np.result_type(v, np.float32))
-                      for k, v in values.items()}
+            values = {k: _as_float_array(v) for k, v in values.items()}
             _validate(values)
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -81,8 +86,7 @@ class JointLimits:
     @classmethod
     def symmetric(cls, pos, vel, acc, jerk) -> JointLimits:
         """Limits ``[-x, x]`` for each of position, velocity, acceleration, jerk."""
-        arrays = [np.asarray(v, dtype=np.result_type(v, np.float32)) for v in (pos, vel, acc, jerk)]
-        pos, vel, acc, jerk = arrays
+        pos, vel, acc, jerk = (_as_float_array(v) for v in (pos, vel, acc, jerk))
         return cls(pos_min=-pos, pos_max=pos, vel_min=-vel, vel_max=vel,
                    acc_min=-acc, acc_max=acc, jerk_min=-jerk, jerk_max=jerk)
 

@@ -1,0 +1,130 @@
+"""The public API: shapes, dtypes, transforms, status, eager errors."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsafe as js
+
+DT = 0.05
+LIM = js.JointLimits.iiwa7(DT)
+
+
+def test_from_rest_the_range_is_symmetric_and_within_jerk_and_acc():
+    z = np.zeros(7)
+    lo, hi = js.safe_acceleration_range(LIM, DT, z, z, z)
+    np.testing.assert_allclose(lo, -hi, rtol=0, atol=1e-12)
+    assert (hi <= np.minimum(LIM.jerk_max * DT, LIM.acc_max) + 1e-12).all()
+    assert (hi > 0).all()
+
+
+def test_published_anchor_4hz_from_rest():
+    # ../shared/FACTS.md: exact range from rest at 4 Hz, joint 1, is +-9.81.
+    lim = js.JointLimits.iiwa7(0.25)
+    z = np.zeros(7)
+    _, hi = js.safe_acceleration_range(lim, 0.25, z, z, z)
+    assert abs(float(hi[0]) - 9.81) < 0.01
+
+
+def test_broadcasting_over_leading_batch_axes_and_dt_array():
+    key = jax.random.PRNGKey(0)
+    pos = jax.random.uniform(key, (3, 5, 7), minval=-1, maxval=1)
+    z = jnp.zeros((3, 5, 7))
+    lo, hi = js.safe_acceleration_range(LIM, DT, pos, z, z)
+    assert lo.shape == hi.shape == (3, 5, 7)
+    dts = jnp.full((3, 1, 1), DT)
+    lo2, hi2 = js.safe_acceleration_range(LIM, dts, pos, z, z)
+    np.testing.assert_allclose(lo2, lo)
+    np.testing.assert_allclose(hi2, hi)
+
+
+def test_jit_and_vmap_agree_with_eager():
+    pos = jnp.linspace(-2.5, 2.5, 7 * 4).reshape(4, 7)
+    vel = jnp.full((4, 7), 0.7)
+    acc = jnp.full((4, 7), -2.0)
+    eager = js.safe_acceleration_range(LIM, DT, pos, vel, acc)
+    jitted = jax.jit(js.safe_acceleration_range)(LIM, DT, pos, vel, acc)
+    vmapped = jax.vmap(js.safe_acceleration_range, in_axes=(None, None, 0, 0, 0))(
+        LIM, DT, pos, vel, acc)
+    for a, b, c in zip(eager, jitted, vmapped):
+        np.testing.assert_allclose(a, b)
+        np.testing.assert_allclose(a, c)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_dtype_follows_the_state(dtype):
+    z = jnp.zeros(7, dtype)
+    lo, hi, status = js.safe_acceleration_range_with_status(LIM, DT, z, z, z)
+    assert lo.dtype == hi.dtype == dtype
+    assert status.dtype == jnp.int32
+
+
+def test_action_mapping_and_inverse():
+    lo, hi = jnp.array([-2.0, 1.0]), jnp.array([4.0, 1.0])
+    a = js.action_to_acceleration(jnp.array([0.5, 0.3]), lo, hi)
+    np.testing.assert_allclose(a, [2.5, 1.0])
+    np.testing.assert_allclose(js.acceleration_to_action(a, lo, hi), [0.5, 0.0])
+    np.testing.assert_allclose(js.action_to_acceleration(jnp.array([7.0, -9.0]), lo, hi), [4.0, 1.0])
+
+
+def test_velocity_and_position_ranges_are_the_images_of_the_acceleration_range():
+    pos, vel, acc = jnp.full(7, 0.3), jnp.full(7, 0.5), jnp.full(7, 1.0)
+    lo, hi = js.safe_acceleration_range(LIM, DT, pos, vel, acc)
+    vlo, vhi = js.safe_velocity_range(LIM, DT, pos, vel, acc)
+    plo, phi = js.safe_position_range(LIM, DT, pos, vel, acc)
+    np.testing.assert_allclose(vlo, vel + DT * (acc + lo) / 2)
+    np.testing.assert_allclose(vhi, vel + DT * (acc + hi) / 2)
+    np.testing.assert_allclose(phi, pos + vel * DT + DT**2 * (2 * acc + hi) / 6)
+    assert (plo <= phi).all()
+
+
+def test_nonfinite_state_gives_flag_not_nan_inside_jit():
+    pos = jnp.array([0.0, jnp.nan, 0.0, 0.0, jnp.inf, 0.0, 0.0])
+    acc = jnp.array([0.0, 0.0, jnp.nan, 0.0, 0.0, 0.0, 3.0])
+    lo, hi, status = jax.jit(js.safe_acceleration_range_with_status)(LIM, DT, pos, jnp.zeros(7), acc)
+    assert np.isfinite(lo).all() and np.isfinite(hi).all()
+    np.testing.assert_array_equal(np.asarray(status) == js.Status.NONFINITE,
+                                  [False, True, True, False, True, False, False])
+
+
+def test_state_beyond_a_limit_is_flagged_and_recovers_at_full_jerk():
+    pos = jnp.zeros(7).at[0].set(3.2)  # above pos_max (2.967) moving up
+    vel = jnp.zeros(7).at[0].set(1.0)
+    lo, hi, status = js.safe_acceleration_range_with_status(LIM, DT, pos, vel, jnp.zeros(7))
+    assert int(status[0]) & js.Status.UPPER_UNRECOVERABLE
+    bottom = max(-float(LIM.jerk_max[0]) * DT, -15.0)
+    assert float(lo[0]) == float(hi[0]) == pytest.approx(bottom)
+    assert (np.asarray(status[1:]) == 0).all()
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(dt=0.0), "dt must be > 0"),
+    (dict(dt=np.nan), "dt must be finite"),
+    (dict(pos=np.zeros(5)), "shapes do not broadcast"),
+    (dict(limits="iiwa"), "limits must be a JointLimits"),
+])
+def test_bad_input_raises_eagerly(kwargs, match):
+    args = dict(limits=LIM, dt=DT, pos=np.zeros(7), vel=np.zeros(7), acc=np.zeros(7))
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        js.safe_acceleration_range(**args)
+
+
+def test_interpolate_matches_step_at_the_end():
+    p, v, a, a1 = 0.1, -0.4, 2.0, -3.0
+    p1, v1 = js.step(p, v, a, a1, DT)
+    pi, vi, ai = js.interpolate(p, v, a, a1, DT, DT)
+    np.testing.assert_allclose([pi, vi, ai], [p1, v1, a1])
+
+
+def test_interval_extrema_match_dense_sampling():
+    rng = np.random.default_rng(0)
+    p, v, a, a1 = (rng.uniform(-2, 2, 500) for _ in range(4))
+    ext = js.interval_extrema(p, v, a, a1, 0.3)
+    s = np.linspace(0, 1, 20001)[:, None]
+    pp, vv, _ = js.interpolate(p, v, a, a1, 0.3, s * 0.3)
+    np.testing.assert_allclose(ext.pos_max, np.max(pp, 0), atol=1e-9)
+    np.testing.assert_allclose(ext.pos_min, np.min(pp, 0), atol=1e-9)
+    np.testing.assert_allclose(ext.vel_max, np.max(vv, 0), atol=1e-9)
+    assert (ext.pos_max >= np.max(pp, 0) - 1e-15).all()
