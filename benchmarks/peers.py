@@ -415,7 +415,8 @@ if __name__ == "__main__":
         f"   raw calculate_valid_acceleration_range, num_threads=1:    {t_raw * 1e6:7.2f} us"
     )
     print(
-        f"   raw, num_threads=None (OpenMP, {klimits.get_num_threads()} threads, 300 calls): {t_omp * 1e6:7.2f} us"
+        f"   raw, num_threads=None (OpenMP, {klimits.get_num_threads()} threads, 300 calls): "
+        f"{t_omp * 1e6:7.2f} us"
     )
     print(
         f"   adapter f(pos, vel, acc) (copies + checks):           {t_adapter * 1e6:7.2f} us"

@@ -142,11 +142,13 @@ def _validate(values: dict[str, np.ndarray]) -> None:
             if (lo >= 0).any():
                 raise ValueError(f"JointLimits.{field}_min must be < 0, at {_joint_index(lo >= 0)}")
             if (hi <= 0).any():
-                raise ValueError(f"JointLimits.{field}_max must be > 0, at {_joint_index(hi <= 0)}")
-    if np.isposinf(values["pos_min"]).any():
-        raise ValueError(f"JointLimits.pos_min is +inf at {_joint_index(np.isposinf(values['pos_min']))}")
-    if np.isneginf(values["pos_max"]).any():
-        raise ValueError(f"JointLimits.pos_max is -inf at {_joint_index(np.isneginf(values['pos_max']))}")
+                raise ValueError(
+                    f"JointLimits.{field}_max must be > 0, at {_joint_index(hi <= 0)}")
+    for name, bad in (("pos_min", np.isposinf(values["pos_min"])),
+                      ("pos_max", np.isneginf(values["pos_max"]))):
+        if bad.any():
+            raise ValueError(f"JointLimits.{name} is infinite on the wrong side at "
+                             f"{_joint_index(bad)}")
 
 
 def _check_dt(dt):

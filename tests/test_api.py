@@ -65,7 +65,8 @@ def test_action_mapping_and_inverse():
     a = js.action_to_acceleration(jnp.array([0.5, 0.3]), lo, hi)
     np.testing.assert_allclose(a, [2.5, 1.0])
     np.testing.assert_allclose(js.acceleration_to_action(a, lo, hi), [0.5, 0.0])
-    np.testing.assert_allclose(js.action_to_acceleration(jnp.array([7.0, -9.0]), lo, hi), [4.0, 1.0])
+    clipped = js.action_to_acceleration(jnp.array([7.0, -9.0]), lo, hi)
+    np.testing.assert_allclose(clipped, [4.0, 1.0])
 
 
 def test_velocity_and_position_ranges_are_the_images_of_the_acceleration_range():
@@ -82,7 +83,8 @@ def test_velocity_and_position_ranges_are_the_images_of_the_acceleration_range()
 def test_nonfinite_state_gives_flag_not_nan_inside_jit():
     pos = jnp.array([0.0, jnp.nan, 0.0, 0.0, jnp.inf, 0.0, 0.0])
     acc = jnp.array([0.0, 0.0, jnp.nan, 0.0, 0.0, 0.0, 3.0])
-    lo, hi, status = jax.jit(js.safe_acceleration_range_with_status)(LIM, DT, pos, jnp.zeros(7), acc)
+    fn = jax.jit(js.safe_acceleration_range_with_status)
+    lo, hi, status = fn(LIM, DT, pos, jnp.zeros(7), acc)
     assert np.isfinite(lo).all() and np.isfinite(hi).all()
     np.testing.assert_array_equal(np.asarray(status) == js.Status.NONFINITE,
                                   [False, True, True, False, True, False, False])
