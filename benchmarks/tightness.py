@@ -1,0 +1,111 @@
+"""Range width over exact width, per frequency, on states of our own rollouts.
+
+``python benchmarks/tightness.py [--states 60] [--freqs 1,2.5,4,10,20,120]``
+
+States come from random-action and bang-bang rollouts of the iiwa through
+jaxsafe's own range (float64). For each sampled (state, joint) the exact range
+is computed by the LP oracle in ``tests/oracle.py`` (an outer bound of the
+exact set, see its docstring). Reports median, 10th percentile and minimum of
+``(hi - lo) / (hi_exact - lo_exact)`` and the largest amount by which either
+end lies outside the exact range (should be 0 up to the oracle's tolerance).
+Writes ``benchmarks/results/tightness.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import time
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from oracle import ExactRangeError, exact_range  # noqa: E402
+from throughput import machine  # noqa: E402
+
+import jaxsafe as js  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+MIN_EXACT_WIDTH = 1e-6  # rad/s^2: states with a (near) point range are not rated
+
+
+def sample_states(freq: float, n: int, seed: int):
+    dt = 1.0 / freq
+    limits = js.JointLimits.iiwa7(dt)
+    batch, steps = 16, int(max(8, min(10 * freq, 600)))
+    key = jax.random.PRNGKey(seed)
+    rand = jax.random.uniform(key, (steps, batch // 2, 7), minval=-1, maxval=1)
+    flips = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.15, (steps, batch // 2, 7))
+    bang = jnp.cumprod(jnp.where(flips, -1.0, 1.0), axis=0)
+    z = jnp.zeros((batch, 7))
+    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(jnp.concatenate([rand, bang], 1))
+    rng = np.random.default_rng(seed)
+    t = rng.integers(1, steps, n)
+    b = rng.integers(0, batch, n)
+    j = rng.integers(0, 7, n)
+    return limits, [(int(jj), float(tr.pos[tt, bb, jj]), float(tr.vel[tt, bb, jj]),
+                     float(tr.acc[tt, bb, jj])) for tt, bb, jj in zip(t, b, j)]
+
+
+def rate(freq: float, n: int, seed: int = 0) -> dict:
+    dt = 1.0 / freq
+    limits, states = sample_states(freq, n, seed)
+    ratios, outside, failed = [], 0.0, 0
+    for j, p, v, a in states:
+        lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+        try:
+            lo_x, hi_x = exact_range(lim, dt, p, v, a)
+        except ExactRangeError:  # the LP solver gave up on this state
+            failed += 1
+            continue
+        if not np.isfinite(lo_x) or hi_x - lo_x < MIN_EXACT_WIDTH:
+            continue
+        lo, hi = (float(x[j]) for x in js.safe_acceleration_range(
+            limits, dt, np.full(7, p), np.full(7, v), np.full(7, a)))
+        ratios.append((hi - lo) / (hi_x - lo_x))
+        outside = max(outside, hi - hi_x, lo_x - lo)
+    r = np.asarray(ratios)
+    return {"freq": freq, "rated": int(r.size), "oracle_failed": failed, "median": float(np.median(r)),
+            "p10": float(np.percentile(r, 10)), "min": float(r.min()),
+            "max_outside_exact": float(outside)}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--states", type=int, default=60)
+    parser.add_argument("--freqs", default="1,2.5,4,10,20,120")
+    args = parser.parse_args(argv)
+    rows = []
+    for f in (float(x) for x in args.freqs.split(",")):
+        start = time.perf_counter()
+        rows.append(rate(f, args.states))
+        rows[-1]["seconds"] = time.perf_counter() - start
+        print(rows[-1], flush=True)
+    lines = ["# Tightness: jaxsafe range width / exact width (iiwa, own rollouts)", "",
+             f"Machine: {machine()}", "",
+             "| freq Hz | rated | oracle failed | median | p10 | min | max outside exact (rad/s^2) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['freq']:g} | {r['rated']} | {r['oracle_failed']} | "
+                     f"{r['median']:.4f} | {r['p10']:.4f} | "
+                     f"{r['min']:.4f} | {r['max_outside_exact']:.2e} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "tightness.md").write_text(text)
+    (RESULTS / "tightness.json").write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
