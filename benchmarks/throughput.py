@@ -118,7 +118,8 @@ def main(argv=None) -> int:
              "| batch x 7 | dtype | joint evals/s | x klimits |", "|---|---|---|---|"]
     for r in rows:
         ratio = "-" if r["ratio_vs_klimits"] is None else f"{r['ratio_vs_klimits']:.1f}"
-        lines.append(f"| {r['batch']} x 7 | {r['dtype']} | {r['joint_evals_per_s']:.3e} | {ratio} |")
+        lines.append(f"| {r['batch']} x 7 | {r['dtype']} | {r['joint_evals_per_s']:.3e} "
+                     f"| {ratio} |")
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)

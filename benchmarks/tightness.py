@@ -74,7 +74,8 @@ def rate(freq: float, n: int, seed: int = 0) -> dict:
         ratios.append((hi - lo) / (hi_x - lo_x))
         outside = max(outside, hi - hi_x, lo_x - lo)
     r = np.asarray(ratios)
-    return {"freq": freq, "rated": int(r.size), "oracle_failed": failed, "median": float(np.median(r)),
+    return {"freq": freq, "rated": int(r.size), "oracle_failed": failed,
+            "median": float(np.median(r)),
             "p10": float(np.percentile(r, 10)), "min": float(r.min()),
             "max_outside_exact": float(outside)}
 
@@ -93,7 +94,8 @@ def main(argv=None) -> int:
         print(rows[-1], flush=True)
     lines = ["# Tightness: jaxsafe range width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
-             "| freq Hz | rated | oracle failed | median | p10 | min | max outside exact (rad/s^2) |",
+             "| freq Hz | rated | oracle failed | median | p10 | min "
+             "| max outside exact (rad/s^2) |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['freq']:g} | {r['rated']} | {r['oracle_failed']} | "

@@ -103,44 +103,114 @@ class _Side(NamedTuple):
     j_dn: jnp.ndarray  # largest setpoint decrease per step, |jerk_min| dt
     j_up: jnp.ndarray  # largest setpoint increase per step, jerk_max dt
     brake: jnp.ndarray  # brake floor magnitude b (position certificate)
+    brake_opp: jnp.ndarray  # the opposite side's brake floor
 
 
-def _make_side(p_lim, p_opp, v_lim, v_opp, a_min, a_max, j_dn, j_up, dt) -> _Side:
-    p_finite = jnp.isfinite(p_lim)
+def _brake_floor(v_opp, j_up, dt, a_min):
+    """Velocity-based brake floor: the worst rebound keeps ``vel >= v_opp``."""
+    steps = jnp.maximum(jnp.ceil(gen.brake_floor_steps_real(v_opp, j_up, dt)), 1.0)
+    return jnp.minimum(-a_min, gen.brake_floor(v_opp, j_up, dt, steps))
+
+
+def _rebound_excursion(b, b_other, j_up, dt):
+    """Upper bound (rad) on how far below its peak the position certificate
+    takes the joint before the opposite side's certificate stops it.
+
+    After the peak: the rest of the crossing interval and a careful return
+    from ``-b`` (``n_b`` steps), at speeds up to ``R = dt (b + drop)``; then the
+    opposite certificate ramps to its floor ``b_other`` (``n_o`` steps) and
+    holds it, ``R^2 / (2 b_other)``.
+    """
+    n_b = jnp.ceil(b / j_up)
+    drop = b * (n_b - 0.5) - j_up * n_b * (n_b - 1.0) / 2.0
+    speed = dt * (b + drop)
+    n_o = jnp.ceil(b_other / j_up)
+    return speed * dt * (1.0 + n_b + n_o) + speed * speed / (2.0 * b_other)
+
+
+# Bisection steps for the common scale of both brake floors (span-limited);
+# 40 halvings leave the scale within 1e-12 of the largest that fits.
+BRAKE_SCALE_ITERATIONS = 40
+
+
+def _make_side(p_lim, p_opp, v_lim, v_opp, a_min, a_max, j_dn, j_up, brake,
+               brake_opp) -> _Side:
+    p_finite = jnp.isfinite(p_lim) & jnp.isfinite(p_opp)
     span = p_lim - p_opp
     p_scale = jnp.where(jnp.isfinite(span), span, 1.0)
-    steps = jnp.maximum(jnp.ceil(gen.brake_floor_steps_real(v_opp, j_up, dt)), 1.0)
-    brake = jnp.minimum(-a_min, gen.brake_floor(v_opp, j_up, dt, steps))
     return _Side(jnp.where(p_finite, p_lim, 0.0), p_finite, p_scale, v_lim, v_opp,
-                 v_lim - v_opp, a_min, a_max, j_dn, j_up, brake)
+                 v_lim - v_opp, a_min, a_max, j_dn, j_up, brake, brake_opp)
 
 
 def _sides(limits: JointLimits, dt, dtype) -> tuple[_Side, _Side]:
+    """Upper and mirrored-lower views of the limits, with their brake floors.
+
+    Each side's brake floor starts from its velocity-based value; where the
+    rebound after braking at a position limit plus the opposite side's stop
+    would not fit inside the position span (long steps, short spans), both
+    floors are scaled down by a common factor, found by bisection, until it
+    does: the opposite certificate then accepts the braking side's tail.
+    """
     f = {k: jnp.asarray(v, dtype) for k, v in vars(limits).items()}
     dt = jnp.asarray(dt, dtype)
     j_dn, j_up = -f["jerk_min"] * dt, f["jerk_max"] * dt
+    b_up = _brake_floor(f["vel_min"], j_up, dt, f["acc_min"])
+    b_lo = _brake_floor(-f["vel_max"], j_dn, dt, -f["acc_max"])
+    span = f["pos_max"] - f["pos_min"]
+
+    def fits(scale):
+        e_up = _rebound_excursion(scale * b_up, scale * b_lo, j_up, dt)
+        e_lo = _rebound_excursion(scale * b_lo, scale * b_up, j_dn, dt)
+        return jnp.maximum(e_up, e_lo) <= span  # always true for continuous joints
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        ok = fits(mid)
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    one = jnp.ones_like(b_up * span)
+    scale = jnp.where(fits(one), one, jax.lax.fori_loop(
+        0, BRAKE_SCALE_ITERATIONS, bisect, (jnp.zeros_like(one), one))[0])
     upper = _make_side(f["pos_max"], f["pos_min"], f["vel_max"], f["vel_min"],
-                       f["acc_min"], f["acc_max"], j_dn, j_up, dt)
+                       f["acc_min"], f["acc_max"], j_dn, j_up, scale * b_up, scale * b_lo)
     lower = _make_side(-f["pos_min"], -f["pos_max"], -f["vel_min"], -f["vel_max"],
-                       -f["acc_max"], -f["acc_min"], j_up, j_dn, dt)
+                       -f["acc_max"], -f["acc_min"], j_up, j_dn, scale * b_lo, scale * b_up)
     return upper, lower
 
 
-def _rebound_floor(side: _Side, dt, vel, acc):
+def _rebound_velocity(side: _Side, dt, pos):
+    """Lowest velocity a rebound starting at or above ``pos`` may reach.
+
+    ``v_opp``, or less negative where the opposite side's certificate could not
+    stop such a rebound before the opposite position limit: the speed ``v``
+    whose travel, at most ``v dt`` per step over the careful return (at most
+    ``ceil(-a_min / j_up)`` steps, plus the rest of an interval) and the
+    opposite ramp to its floor, plus its hold ``v^2 / (2 b_opp)``, fits in
+    the distance left to that limit.
+    """
+    room = jnp.maximum(pos - (side.p_lim - side.p_scale), 0.0)
+    steps = 2.0 + jnp.ceil(side.brake_opp / side.j_up) + jnp.ceil(-side.a_min / side.j_up)
+    lin = dt * steps
+    speed = 2.0 * room / (lin + jnp.sqrt(lin * lin + 2.0 * room / side.brake_opp))
+    return jnp.where(side.p_finite, jnp.maximum(side.v_opp, -speed), side.v_opp)
+
+
+def _rebound_floor(side: _Side, dt, vel, acc, v_floor):
     """Lowest next setpoint (<= 0) after ``acc`` at velocity ``vel`` whose
-    careful return to acceleration 0 keeps ``vel >= v_opp`` (0 if none)."""
-    margin = jnp.maximum((vel + dt * acc / 2.0 - side.v_opp) / dt, 0.0)
+    careful return to acceleration 0 keeps ``vel >= v_floor`` (0 if none)."""
+    margin = jnp.maximum((vel + dt * acc / 2.0 - v_floor) / dt, 0.0)
     steps = jnp.maximum(jnp.ceil(gen.rebound_floor_steps_real(margin, side.j_up)), 1.0)
     return -gen.rebound_floor(margin, side.j_up, steps)
 
 
-def _velocity_certificate_peak(side: _Side, dt, vel1, x):
+def _velocity_certificate_peak(side: _Side, dt, pos1, vel1, x):
     """Peak velocity after setpoint ``x`` under the velocity certificate."""
     xp = jnp.where(x > 0, x, side.j_dn)  # positive placeholder where x <= 0
     m = jnp.maximum(jnp.ceil(xp / side.j_dn), 1.0)
     a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
     v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
-    floor = _rebound_floor(side, dt, v_m, a_m)
+    floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, pos1))
     cross = jnp.minimum(jnp.maximum(jnp.maximum(a_m - side.j_dn, side.a_min), floor), 0.0)
     cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
     peak = gen.interval_velocity_extremum(v_m, a_m, cross, dt)
@@ -171,7 +241,7 @@ def _position_certificate_peak(side: _Side, dt, pos1, vel1, x):
     return jnp.maximum(jnp.maximum(p_stage1, p_stage2), p_stage3)
 
 
-def _certificate_tail(side: _Side, dt, vel, acc):
+def _certificate_tail(side: _Side, dt, pos, vel, acc):
     """The next setpoint both certificates continue with from state ``(vel, acc)``.
 
     Position certificate: ramp down to the brake floor and hold it. Velocity
@@ -182,7 +252,7 @@ def _certificate_tail(side: _Side, dt, vel, acc):
     b = side.brake
     pos_next = jnp.where(acc >= -b, jnp.maximum(acc - side.j_dn, -b),
                          jnp.minimum(-b, acc + side.j_up))
-    floor = _rebound_floor(side, dt, vel, acc)
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
     ramp = acc - side.j_dn
     crossing = jnp.minimum(jnp.maximum(jnp.maximum(ramp, side.a_min), floor), 0.0)
     vel_next = jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
@@ -194,7 +264,7 @@ def _residual(side: _Side, dt, pos, vel, acc, x):
     """Worst upper-limit violation of candidate ``x``, as a fraction of the span."""
     ext = interval_extrema(pos, vel, acc, x, dt)
     pos1, vel1 = step(pos, vel, acc, x, dt)
-    v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, vel1, x))
+    v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, pos1, vel1, x))
     p_peak = jnp.maximum(ext.pos_max, _position_certificate_peak(side, dt, pos1, vel1, x))
     r_vel = (v_peak - side.v_lim) / side.v_scale
     r_pos = jnp.where(side.p_finite, (p_peak - side.p_lim) / side.p_scale, -1.0)
@@ -223,7 +293,8 @@ def _solve(side: _Side, dt, pos, vel, acc):
     # could leave no setpoint that both sides accept. The level can grow only
     # by that rounding per step, never by a choice of setpoint.
     r_bot = r(bottom)
-    level = jnp.maximum(0.5 * tol, r(jnp.clip(_certificate_tail(side, dt, vel, acc), bottom, top)))
+    tail = jnp.clip(_certificate_tail(side, dt, pos, vel, acc), bottom, top)
+    level = jnp.maximum(0.5 * tol, r(tail))
 
     def g(x):  # accepted where g <= 0
         return r(x) - level

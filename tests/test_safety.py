@@ -17,13 +17,6 @@ STEPS = 400
 BATCH = 24
 TOL = {np.float64: 1e-9, np.float32: 1e-4}  # the guarantee, as a fraction of the span
 
-# Known dead ends (status EMPTY then violations): the per-side certificates
-# are not jointly invariant when one decision step is long against the braking
-# (1-4 Hz) on some limit sets; tracked in the core issue's note.
-KNOWN_DEAD_ENDS = {(1.0, "iiwa"), (1.0, "random_limits"), (2.5, "random_limits"),
-                   (4.0, "random_limits")}
-
-
 @jax.jit
 def _rollout(limits, dt, pos0, acts):
     zero = jnp.zeros_like(pos0)
@@ -45,8 +38,6 @@ def _start_positions(limits, seed, dtype):
 @pytest.mark.parametrize("kind", ["iiwa", "random_limits"])
 @pytest.mark.parametrize("freq", FREQUENCIES)
 def test_rollouts_are_safe_in_continuous_time(freq, kind):
-    if (freq, kind) in KNOWN_DEAD_ENDS:
-        pytest.xfail("known low-frequency dead ends on random limit sets (core issue note)")
     dt = 1.0 / freq
     for seed, mode in enumerate(["random", "bang", "const"]):
         limits = _limits(kind, freq, seed)
