@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from throughput import machine  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
-from jaxsafe.kinematics import interval_extrema, step  # noqa: E402
+from jaxsafe.kinematics import interval_extrema, step, step_compensated  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 N_JOINTS = 7
@@ -78,10 +78,10 @@ def run_chunk(limits, dt, pos0, acts):
     dt64 = dt.astype(jnp.float64)
 
     def body(carry, action):
-        (p, v, a), (p64, v64, a64), worst, counts = carry
+        (p, v, a, p_err, v_err), (p64, v64, a64), worst, worst_local, counts = carry
         lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
         a_next = js.action_to_acceleration(action, lo, hi)
-        p1, v1 = step(p, v, a, a_next, dt)
+        p1, v1, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
         # Exact check of the setpoint trajectory, integrated in float64.
         an64 = a_next.astype(jnp.float64)
         ext = interval_extrema(p64, v64, a64, an64, dt64)
@@ -92,32 +92,42 @@ def run_chunk(limits, dt, pos0, acts):
             _excess(an64, an64, lim64.acc_min, lim64.acc_max),
             _excess(jerk, jerk, lim64.jerk_min, lim64.jerk_max),
         ])
+        # The range's own guarantee: the interval from the stored state.
+        ext_s = interval_extrema(p.astype(jnp.float64), v.astype(jnp.float64), a64, an64, dt64)
+        local = jnp.stack([
+            _excess(ext_s.pos_min, ext_s.pos_max, lim64.pos_min, lim64.pos_max),
+            _excess(ext_s.vel_min, ext_s.vel_max, lim64.vel_min, lim64.vel_max),
+        ])
         p64n, v64n = step(p64, v64, a64, an64, dt64)
         counts = counts + jnp.stack([
             (lo > hi).sum(), (~jnp.isfinite(lo) | ~jnp.isfinite(hi)).sum(), (status != 0).sum(),
         ])
-        return ((p1, v1, a_next), (p64n, v64n, an64), jnp.maximum(worst, new), counts), None
+        carry = ((p1, v1, a_next, p_err, v_err), (p64n, v64n, an64), jnp.maximum(worst, new),
+                 jnp.maximum(worst_local, local), counts)
+        return carry, None
 
     z = jnp.zeros_like(pos0)
     z64 = z.astype(jnp.float64)
-    init = ((pos0, z, z), (pos0.astype(jnp.float64), z64, z64),
-            jnp.zeros((4, *pos0.shape)), jnp.zeros(3, jnp.int64))
-    (_, _, worst, counts), _ = jax.lax.scan(body, init, acts)
-    return worst, counts
+    init = ((pos0, z, z, z, z), (pos0.astype(jnp.float64), z64, z64),
+            jnp.zeros((4, *pos0.shape)), jnp.zeros((2, *pos0.shape)), jnp.zeros(3, jnp.int64))
+    (_, _, worst, worst_local, counts), _ = jax.lax.scan(body, init, acts)
+    return worst, worst_local.reshape(2, -1).max(1), counts
 
 
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
     per_chunk = robots * N_JOINTS * steps
     chunks = max(int(np.ceil(joint_steps / per_chunk)), 1)
     worst_all = np.zeros(4)
+    local_all = np.zeros(2)
     counts_all = np.zeros(3, np.int64)
     cases = []  # (worst fraction, field, seed, robot)
     start = time.perf_counter()
     for c in range(chunks):
         seed = seed0 + c
         limits, dt, pos0, acts, _ = draw_chunk(seed, robots, steps, dtype)
-        worst, counts = jax.device_get(run_chunk(limits, dt, pos0, jnp.asarray(acts)))
+        worst, local, counts = jax.device_get(run_chunk(limits, dt, pos0, jnp.asarray(acts)))
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
+        local_all = np.maximum(local_all, local)
         counts_all += counts
         per_robot = worst.max(axis=2)  # (4, robots)
         score = per_robot.max(0)
@@ -128,6 +138,7 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
     return {"joint_steps": chunks * per_chunk, "chunks": chunks, "robots": robots,
             "steps": steps, "dtype": np.dtype(dtype).name, "seconds": seconds,
             "worst": dict(zip(FIELDS, map(float, worst_all))),
+            "worst_from_stored_state": {"pos": float(local_all[0]), "vel": float(local_all[1])},
             "empty_ranges": int(counts_all[0]), "nonfinite_outputs": int(counts_all[1]),
             "flagged_states": int(counts_all[2]),
             "worst_cases": [{"fraction": f, "field": k, "replay": f"{s}:{r}"}
@@ -139,7 +150,7 @@ def replay(spec: str, robots: int, steps: int, dtype) -> None:
     limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype)
     sel = lambda x: np.asarray(x)[robot:robot + 1]
     lim = jax.tree_util.tree_map(sel, limits)
-    worst, counts = run_chunk(lim, sel(dt), sel(pos0), jnp.asarray(acts[:, robot:robot + 1]))
+    worst, _, counts = run_chunk(lim, sel(dt), sel(pos0), jnp.asarray(acts[:, robot:robot + 1]))
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
@@ -170,8 +181,14 @@ def main(argv=None) -> int:
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
              "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits)", "",
-             "| limit | worst violation (fraction of span) |", "|---|---|"]
-    lines += [f"| {k} | {v:.3e} |" for k, v in out["worst"].items()]
+             "Worst violation as a fraction of the span: of the commanded setpoint trajectory",
+             "integrated exactly (float64) from the start, and of each interval from the state",
+             "the rollout stored (the range's own guarantee; differs in float32, where the",
+             "stored state drifts by the rounding of each step's increments).", "",
+             "| limit | setpoint trajectory | from stored state |", "|---|---|---|"]
+    local = out["worst_from_stored_state"]
+    lines += [f"| {k} | {v:.3e} | {local[k]:.3e} |" if k in local else f"| {k} | {v:.3e} | - |"
+              for k, v in out["worst"].items()]
     lines += ["", f"empty ranges: {out['empty_ranges']}, non-finite outputs: "
               f"{out['nonfinite_outputs']}, flagged states: {out['flagged_states']}", "",
               "Ten worst robots (replay: `python benchmarks/safety_campaign.py --replay S:R "

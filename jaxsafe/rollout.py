@@ -8,7 +8,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsafe.kinematics import step
+from jaxsafe.kinematics import step_compensated
 from jaxsafe.limits import JointLimits
 from jaxsafe.ranges import action_to_acceleration, safe_acceleration_range_with_status
 
@@ -58,14 +58,19 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
     pos, vel, acc = (jnp.broadcast_to(v, lo0.shape) for v in (pos, vel, acc))
 
     def one_step(state, inputs):
-        p, v, a = state
+        p, v, a, p_err, v_err = state
         lo, hi, status = safe_acceleration_range_with_status(limits, dt, p, v, a)
         action = inputs if policy is None else policy(inputs, p, v, a)
         a_next = action_to_acceleration(jnp.asarray(action, dtype), lo, hi)
-        p_next, v_next = step(p, v, a, a_next, dt)
-        return (p_next, v_next, a_next), (p_next, v_next, a_next, lo, hi, action, status)
+        # Compensated accumulation: the stored state stays within a rounding
+        # of the exact integration of the setpoints (float32 would drift).
+        p_next, v_next, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
+        return ((p_next, v_next, a_next, p_err, v_err),
+                (p_next, v_next, a_next, lo, hi, action, status))
 
     xs = jnp.asarray(actions, dtype) if policy is None else jax.random.split(key, num_steps)
-    _, (p, v, a, lo, hi, action, status) = jax.lax.scan(one_step, (pos, vel, acc), xs)
+    zero = jnp.zeros_like(pos)
+    init = (pos, vel, acc, zero, zero)
+    _, (p, v, a, lo, hi, action, status) = jax.lax.scan(one_step, init, xs)
     cat = lambda x0, xs: jnp.concatenate([x0[None], xs])
     return Trajectory(cat(pos, p), cat(vel, v), cat(acc, a), lo, hi, action, status)
