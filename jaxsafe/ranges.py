@@ -71,10 +71,10 @@ class Status:
 
 
 # Bracketing iterations of the root finder (bisection and Illinois steps
-# alternate). Bisection alone guarantees a bracket of 2^-15 of the jerk-feasible
-# width after 30; the Illinois steps converge superlinearly where the residual
+# alternate). Bisection alone guarantees a bracket of 2^-10 of the jerk-feasible
+# width after 20; the Illinois steps converge superlinearly where the residual
 # is smooth (benchmarks/tightness.py measures what is left).
-SOLVER_ITERATIONS = 30
+SOLVER_ITERATIONS = 20
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
