@@ -15,11 +15,21 @@ and a certificate continuation after it stay below ``vel_max`` and
 * velocity certificate: the acceleration ramps down at the fastest jerk; in
   the interval where it crosses zero it goes no lower than the *rebound
   floor*, the lowest setpoint from which a careful return (ramp back to exactly
-  0 at the fastest jerk) still keeps ``vel >= vel_min``; its peak is exact;
+  0 at the fastest jerk) still keeps the velocity above ``vel_min`` and above
+  the speed from which the opposite side could still stop before ``pos_min``
+  (:func:`_rebound_velocity`); its peak is exact;
 * position certificate: the acceleration ramps down at the fastest jerk to the
   *brake floor* ``-b`` and holds it until the velocity crosses zero; ``b`` is
-  the largest braking whose worst rebound keeps ``vel >= vel_min``; the peak
+  the largest braking whose worst rebound keeps ``vel >= vel_min``, scaled
+  down together with the opposite side's floor where a rebound plus the
+  opposite stop would not fit in the position span (:func:`_sides`); the peak
   position is the exact maximum of the cubic pieces.
+
+Why no dead ends: the setpoint accepted now promises its certificate; one
+step later the certificate's next setpoint (:func:`_certificate_tail`) is
+accepted by this side by construction, and the floors above make the opposite
+side accept it too. This is verified, not proven in general: by the rollouts
+of ``tests/test_safety.py`` (1 Hz to 1 kHz) and ``benchmarks/safety_campaign.py``.
 
 Each residual is monotone in ``x``; the largest accepted ``x`` inside the jerk
 and acceleration bounds is found by a bracketing root finder that only ever
