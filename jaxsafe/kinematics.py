@@ -77,7 +77,8 @@ def _velocity_roots(vel, acc, acc_next, dt):
     """
     c2, c1, c0 = gen.interval_velocity_coeffs(vel, acc, acc_next, dt)
     disc = c1 * c1 - 4.0 * c2 * c0
-    sign = jnp.where(c1 >= 0, 1.0, -1.0)
+    one = jnp.ones_like(c1)
+    sign = jnp.where(c1 >= 0, one, -one)
     q = -0.5 * (c1 + sign * safe_sqrt(disc))
     has_root = disc >= 0
     ok1 = has_root & (c2 != 0)
