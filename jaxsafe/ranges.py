@@ -300,11 +300,11 @@ def _solve(side: _Side, dt, pos, vel, acc):
     # setpoint); flagged: the bottom's residual > tol. A setpoint accepted at
     # the previous step promised this certificate tail; re-evaluated here from
     # the rounded state it may exceed tol / 2 by rounding, and rejecting it
-    # could leave no setpoint that both sides accept. The level can grow only
-    # by that rounding per step, never by a choice of setpoint.
+    # could leave no setpoint that both sides accept. The level never exceeds
+    # tol, and grows only by that rounding, never by a choice of setpoint.
     r_bot = r(bottom)
     tail = jnp.clip(_certificate_tail(side, dt, pos, vel, acc), bottom, top)
-    level = jnp.maximum(0.5 * tol, r(tail))
+    level = jnp.clip(r(tail), 0.5 * tol, tol)
 
     def g(x):  # accepted where g <= 0
         return r(x) - level
@@ -327,6 +327,8 @@ def _solve(side: _Side, dt, pos, vel, acc):
                 jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
                 jnp.where(ok, 1, -1).astype(jnp.int32))
 
+    # Where the ends decide (top accepted, or bottom not), the iterations run
+    # on a dummy bracket; they can only move xl to accepted points.
     bracketed = (g_bot <= 0) & (g_top > 0)
     gl0 = jnp.where(bracketed, g_bot, -1.0)
     gh0 = jnp.where(bracketed, g_top, 1.0)

@@ -130,3 +130,21 @@ def test_interval_extrema_match_dense_sampling():
     np.testing.assert_allclose(ext.pos_min, np.min(pp, 0), atol=1e-9)
     np.testing.assert_allclose(ext.vel_max, np.max(vv, 0), atol=1e-9)
     assert (ext.pos_max >= np.max(pp, 0) - 1e-15).all()
+
+
+def test_acceptance_never_exceeds_the_tolerance():
+    # Whatever the state, an accepted upper end has a residual <= tol.
+    from jaxsafe import ranges as R
+    rng = np.random.default_rng(5)
+    n = 4000
+    pos = rng.uniform(-3.2, 3.2, (n, 7))
+    vel = rng.uniform(-2.0, 2.0, (n, 7))
+    acc = rng.uniform(-15.0, 15.0, (n, 7))
+    lo, hi, status = js.safe_acceleration_range_with_status(LIM, DT, pos, vel, acc)
+    upper, lower = R._sides(LIM, DT, jnp.float64)
+    tol = R.FEASIBILITY_TOL[np.dtype(np.float64)]
+    ok = np.asarray(status) == 0
+    r_hi = np.asarray(R._residual(upper, DT, pos, vel, acc, hi))
+    r_lo = np.asarray(R._residual(lower, DT, -pos, -vel, -acc, -lo))
+    assert ok.sum() > 1000
+    assert (r_hi[ok] <= tol).all() and (r_lo[ok] <= tol).all()
