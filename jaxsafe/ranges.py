@@ -81,10 +81,10 @@ class Status:
 
 
 # Bracketing iterations of the root finder (bisection and Illinois steps
-# alternate). Bisection alone guarantees a bracket of 2^-10 of the jerk-feasible
-# width after 20; the Illinois steps converge superlinearly where the residual
+# alternate) inside [bottom, closed-form cap]. Bisection alone guarantees 2^-6 of
+# that bracket after 12; the Illinois steps converge superlinearly where the residual
 # is smooth (benchmarks/tightness.py measures what is left).
-SOLVER_ITERATIONS = 20
+SOLVER_ITERATIONS = 12
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
@@ -288,10 +288,40 @@ def _bounds(side: _Side, acc):
     return bottom, top
 
 
+def _accepted_upper_bound(side: _Side, dt, pos, vel, acc, tol):
+    """A closed-form upper bound on every accepted setpoint (narrows the bracket).
+
+    Velocity: for ``x > 0`` the certificate's peak is at least the unclamped
+    ``vel1 + dt x^2 / (2 j_dn)`` (floors only raise it). Position: for
+    ``x >= -b`` every later setpoint is ``>= -b``, so the peak is at least
+    ``pos1 + max(vel1, 0)^2 / (2 b)``, increasing in ``x``. Limits are widened
+    by ``tol`` of the span, the most an accepted point may use.
+    """
+    v_max = side.v_lim + tol * side.v_scale
+    c = vel + dt * acc / 2.0 - v_max  # vel1 = c + v_max + dt x / 2
+    # c + dt x / 2 + dt x^2 / (2 j_dn) <= 0: positive root where c <= 0, else x <= 0.
+    arg = jnp.maximum(0.25 - 2.0 * c / (dt * side.j_dn), 0.25)
+    x_vel = jnp.where(c <= 0, side.j_dn * (jnp.sqrt(arg) - 0.5), 0.0)
+    # Position: p1 = p0_ + k x, v1 = v0_ + h x.
+    p_max = side.p_lim + tol * side.p_scale
+    b = side.brake
+    p0_, k = pos + vel * dt + dt * dt * acc / 3.0, dt * dt / 6.0
+    v0_, h = vel + dt * acc / 2.0, dt / 2.0
+    x_lin = (p_max - p0_) / k
+    qa, qb, qc = h * h / (2.0 * b), k + v0_ * h / b, p0_ + v0_ * v0_ / (2.0 * b) - p_max
+    disc = qb * qb - 4.0 * qa * qc
+    x_quad = (-qb + safe_sqrt(disc)) / (2.0 * qa)
+    x_pos = jnp.where(v0_ + h * x_lin <= 0, x_lin, x_quad)
+    x_pos = jnp.where(side.p_finite, jnp.maximum(x_pos, -b), jnp.inf)
+    return jnp.minimum(x_vel, x_pos)
+
+
 def _solve(side: _Side, dt, pos, vel, acc):
     """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom."""
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
     bottom, top = _bounds(side, acc)
+    # Nothing above the closed-form bound is accepted: search below it.
+    cap = jnp.clip(_accepted_upper_bound(side, dt, pos, vel, acc, tol), bottom, top)
 
     def r(x):
         return _residual(side, dt, pos, vel, acc, x)
@@ -309,7 +339,7 @@ def _solve(side: _Side, dt, pos, vel, acc):
     def g(x):  # accepted where g <= 0
         return r(x) - level
 
-    g_bot, g_top = r_bot - level, g(top)
+    g_bot, g_cap = r_bot - level, g(cap)
 
     def body(k, carry):
         xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
@@ -329,14 +359,17 @@ def _solve(side: _Side, dt, pos, vel, acc):
 
     # Where the ends decide (top accepted, or bottom not), the iterations run
     # on a dummy bracket; they can only move xl to accepted points.
-    bracketed = (g_bot <= 0) & (g_top > 0)
+    bracketed = (g_bot <= 0) & (g_cap > 0)
     gl0 = jnp.where(bracketed, g_bot, -1.0)
-    gh0 = jnp.where(bracketed, g_top, 1.0)
-    carry = (bottom, gl0, top, gh0, jnp.zeros(bottom.shape, jnp.int32))
+    gh0 = jnp.where(bracketed, g_cap, 1.0)
+    carry = (bottom, gl0, cap, gh0, jnp.zeros(bottom.shape, jnp.int32))
     xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry)[0]
+    # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
+    # below the top is a root of the residual (case 0, implicit gradient).
     infeasible = r_bot > tol
-    case = jnp.where(infeasible, 2, jnp.where(g_top <= 0, 1, 0))
-    x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, xl))
+    cap_ok = g_cap <= 0
+    case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0))
+    x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, jnp.where(cap_ok, cap, xl)))
     return x, infeasible, case
 
 
