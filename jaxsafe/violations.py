@@ -28,10 +28,11 @@ class Violations(NamedTuple):
 
 
 def _excess(lo, hi, vmin, vmax):
+    """Violation of [vmin, vmax] by [lo, hi] as a fraction of the span (0 if infinite)."""
     span = vmax - vmin
-    span = jnp.where(jnp.isfinite(span), span, 1.0)
+    finite = jnp.isfinite(span)
     over = jnp.maximum(jnp.maximum(hi - vmax, vmin - lo), 0.0)
-    return jnp.where(jnp.isfinite(span) & jnp.isfinite(vmax - vmin), over / span, 0.0)
+    return jnp.where(finite, over / jnp.where(finite, span, 1.0), 0.0)
 
 
 def trajectory_violations(limits: JointLimits, dt, pos, vel, acc, acc_next_seq) -> Violations:
