@@ -214,6 +214,20 @@ def _rebound_floor(side: _Side, dt, vel, acc, v_floor):
     return -gen.rebound_floor(margin, side.j_up, steps)
 
 
+def _crossing_setpoint(side: _Side, ramp, floor):
+    """Setpoint ending the interval where the acceleration crosses zero: the
+    fastest ramp ``ramp``, but within ``[a_min, 0]`` and not below ``floor``."""
+    return jnp.minimum(jnp.maximum(jnp.maximum(ramp, side.a_min), floor), 0.0)
+
+
+def _brake_step(side: _Side, acc):
+    """The position certificate's next setpoint after ``acc``: toward ``-b``
+    at the fastest jerk (down from above, up from below), then hold it."""
+    b = side.brake
+    return jnp.where(acc >= -b, jnp.maximum(acc - side.j_dn, -b),
+                     jnp.minimum(-b, acc + side.j_up))
+
+
 def _velocity_certificate_peak(side: _Side, dt, pos1, vel1, x):
     """Peak velocity after setpoint ``x`` under the velocity certificate."""
     xp = jnp.where(x > 0, x, side.j_dn)  # positive placeholder where x <= 0
@@ -221,7 +235,7 @@ def _velocity_certificate_peak(side: _Side, dt, pos1, vel1, x):
     a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
     v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
     floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, pos1))
-    cross = jnp.minimum(jnp.maximum(jnp.maximum(a_m - side.j_dn, side.a_min), floor), 0.0)
+    cross = _crossing_setpoint(side, a_m - side.j_dn, floor)
     cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
     peak = gen.interval_velocity_extremum(v_m, a_m, cross, dt)
     return jnp.where(x > 0, peak, vel1)
@@ -243,7 +257,7 @@ def _position_certificate_peak(side: _Side, dt, pos1, vel1, x):
     p_r, v_r, _ = gen.ramp_state(pos1, vel1, x, -jerk, t_ramp)
     a_r = x - n_ramp * side.j_dn
     # Stage 2: the partial interval onto the floor (or up to it, if x < -b).
-    y = jnp.where(x >= -b, -b, jnp.minimum(-b, x + side.j_up))
+    y = _brake_step(side, a_r)  # -b onto the floor (or up toward it, if x < -b)
     p_stage2 = interval_extrema(p_r, v_r, a_r, y, dt).pos_max
     # Stage 3: hold the floor until the velocity crosses zero.
     p_h, v_h = step(p_r, v_r, a_r, y, dt)
@@ -259,12 +273,10 @@ def _certificate_tail(side: _Side, dt, pos, vel, acc):
     floor; once negative, return carefully to 0. The smaller of the two keeps
     both (each residual grows with the setpoint).
     """
-    b = side.brake
-    pos_next = jnp.where(acc >= -b, jnp.maximum(acc - side.j_dn, -b),
-                         jnp.minimum(-b, acc + side.j_up))
+    pos_next = _brake_step(side, acc)
     floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
     ramp = acc - side.j_dn
-    crossing = jnp.minimum(jnp.maximum(jnp.maximum(ramp, side.a_min), floor), 0.0)
+    crossing = _crossing_setpoint(side, ramp, floor)
     vel_next = jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
                          jnp.minimum(acc + side.j_up, 0.0))
     return jnp.minimum(pos_next, vel_next)
