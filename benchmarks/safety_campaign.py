@@ -181,10 +181,10 @@ def main(argv=None) -> int:
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
              "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits)", "",
-             "Worst violation as a fraction of the span: of the commanded setpoint trajectory",
-             "integrated exactly (float64) from the start, and of each interval from the state",
-             "the rollout stored (the range's own guarantee; differs in float32, where the",
-             "stored state drifts by the rounding of each step's increments).", "",
+             "Worst violation as a fraction of the span (0 = none): of the commanded setpoint",
+             "trajectory integrated exactly (float64) from the start, and of each interval from",
+             "the state the rollout stored (double-word `step_compensated`, so the two agree",
+             "to about 1e-11 of the span even in float32).", "",
              "| limit | setpoint trajectory | from stored state |", "|---|---|---|"]
     local = out["worst_from_stored_state"]
     lines += [f"| {k} | {v:.3e} | {local[k]:.3e} |" if k in local else f"| {k} | {v:.3e} | - |"

@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from jaxsafe import _twofloat as tf
 from jaxsafe._generated import kinematics as gen
 
 __all__ = ["step", "step_compensated", "interpolate", "IntervalExtrema", "interval_extrema",
@@ -34,23 +35,45 @@ def step(pos, vel, acc, acc_next, dt):
     return gen.interval_end(pos, vel, acc, acc_next, dt)
 
 
-def step_compensated(pos, vel, acc, acc_next, dt, pos_err, vel_err):
-    """:func:`step` with Kahan-compensated accumulation of position and velocity.
+def step_compensated(pos, vel, acc, acc_next, dt, pos_lo, vel_lo):
+    """:func:`step` on a double-word state ``(pos + pos_lo, vel + vel_lo)``.
 
-    Over many steps in float32 the rounding of ``pos`` and ``vel`` drifts
-    (velocity errors integrate into position): after 500 steps at 1 Hz the
-    float32 state was measured 2.5e-4 of the span away from the exact
-    integration of its own setpoints, so a range that is safe for the stored
-    state was not safe for the commanded motion. Carrying the rounding errors
-    ``pos_err``, ``vel_err`` (start at 0) keeps the stored state within about
-    one rounding of the exact integration. Returns
-    ``(pos_next, vel_next, pos_err_next, vel_err_next)``.
+    Over many steps the rounding of each step's increments accumulates in
+    float32 (velocity errors integrate into position): after 500 steps at
+    1 Hz with plain :func:`step` (or with Kahan summation of the state alone)
+    the stored state was measured up to 2e-4 of the position span away from
+    the exact integration of its own setpoints, so a range safe for the stored
+    state was not safe for the commanded motion. Here the increments are
+    formed with error-free transformations and carried in ``pos_lo``,
+    ``vel_lo`` (start at 0), so ``pos + pos_lo`` stays within a few units in
+    the last place of the exact integration of the setpoints ``acc_next``
+    (given ``dt`` exactly as stored) and ``pos`` itself within one rounding.
+    All arguments share one float dtype. Returns
+    ``(pos_next, vel_next, pos_lo_next, vel_lo_next)``.
     """
-    vel_true = vel - vel_err  # Kahan: the exact sum is the stored one minus the error
-    dp = vel_true * dt + dt * dt * (2.0 * acc + acc_next) / 6.0 - pos_err
-    dv = dt * (acc + acc_next) / 2.0 - vel_err
-    pos_next, vel_next = pos + dp, vel + dv
-    return pos_next, vel_next, (pos_next - pos) - dp, (vel_next - vel) - dv
+    dt = jnp.asarray(dt, jnp.result_type(pos))
+    half = 0.5 * dt  # exact (a power-of-two scaling)
+    # Velocity: vel + vel_lo + (acc + acc_next) dt / 2.
+    s, s_err = tf.two_sum(acc, acc_next)
+    dv, dv_err = tf.two_prod(s, half)
+    v_hi, v_err = tf.two_sum(vel, dv)
+    v_hi, v_lo = tf.two_sum(v_hi, v_err + (vel_lo + dv_err + s_err * half))
+    # Position: pos + pos_lo + (vel + vel_lo) dt + (2 acc + acc_next) dt^2 / 6.
+    vdt, vdt_err = tf.two_prod(vel, dt)
+    c, c_err = tf.two_sum(2.0 * acc, acc_next)
+    d2, d2_err = tf.two_prod(dt, dt)
+    cd2, cd2_err = tf.two_prod(c, d2)
+    cd2_err = cd2_err + (c * d2_err + c_err * d2)
+    # cd2 / 6 as q + q_err: q keeps half the mantissa, so 6 q is exact and so
+    # (Sterbenz) is cd2 - 6 q; q comes from a bit mask, not a product, so no
+    # fused multiply-add can change the sums it enters.
+    q = tf.high_half(cd2 / 6.0)
+    q_err = ((cd2 - 6.0 * q) + cd2_err) / 6.0
+    p_hi, p_err = tf.two_sum(pos, vdt)
+    p_hi, p_err2 = tf.two_sum(p_hi, q)
+    low = (p_err + p_err2) + (pos_lo + vel_lo * dt + vdt_err + q_err)
+    p_hi, p_lo = tf.two_sum(p_hi, low)
+    return p_hi, v_hi, p_lo, v_lo
 
 
 def interpolate(pos, vel, acc, acc_next, dt, tau):

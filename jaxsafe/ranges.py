@@ -99,6 +99,23 @@ FEASIBILITY_TOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
                    np.dtype(np.float64): 64 * float(np.finfo(np.float64).eps)}
 
 
+# The float32 policy. In float32 an accepted setpoint may still break a limit
+# by up to FEASIBILITY_TOL of its span (the certificate residual is evaluated
+# in float32), and the state it starts from is one rounding off the exact
+# integration of the setpoints (given :func:`jaxsafe.kinematics.step_compensated`,
+# which :func:`jaxsafe.rollout` uses). So in float32 the position and velocity
+# limits are tightened by LIMIT_MARGIN of their span before anything else, and
+# the jerk bounds by the same fraction (the setpoint ``acc + jerk dt`` rounds up
+# by at most an ulp): twice the tolerance covers the tolerance plus 64 ulps of
+# state rounding, so what float32 rounding leaves stays inside the true limits.
+# Its cost in range width is measured by ``benchmarks/float32_policy.py``. A
+# state is flagged unrecoverable only beyond tol past the *untightened* limits,
+# so a joint at rest exactly on its limit is not flagged. float64's own
+# rounding (1e-14 of the span) needs no margin.
+LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
+                np.dtype(np.float64): 0.0}
+
+
 class _Side(NamedTuple):
     """One side of a joint's limits, seen as an upper side (mirrored for lower)."""
 
@@ -152,6 +169,22 @@ def _make_side(p_lim, p_opp, v_lim, v_opp, a_min, a_max, j_dn, j_up, brake,
                  v_lim - v_opp, a_min, a_max, j_dn, j_up, brake, brake_opp)
 
 
+def _tightened(f: dict, margin: float) -> dict:
+    """Limits moved inward by ``margin`` of their span (position and velocity;
+    jerk scaled by ``1 - margin``); continuous joints stay continuous."""
+    if margin == 0.0:
+        return f
+    out = dict(f)
+    for name in ("pos", "vel"):
+        lo, hi = f[f"{name}_min"], f[f"{name}_max"]
+        span = hi - lo
+        shift = jnp.where(jnp.isfinite(span), margin * span, 0.0)
+        out[f"{name}_min"], out[f"{name}_max"] = lo + shift, hi - shift
+    out["jerk_min"], out["jerk_max"] = (f["jerk_min"] * (1.0 - margin),
+                                        f["jerk_max"] * (1.0 - margin))
+    return out
+
+
 def _sides(limits: JointLimits, dt, dtype) -> tuple[_Side, _Side]:
     """Upper and mirrored-lower views of the limits, with their brake floors.
 
@@ -162,6 +195,7 @@ def _sides(limits: JointLimits, dt, dtype) -> tuple[_Side, _Side]:
     does: the opposite certificate then accepts the braking side's tail.
     """
     f = {k: jnp.asarray(v, dtype) for k, v in vars(limits).items()}
+    f = _tightened(f, LIMIT_MARGIN[np.dtype(dtype)])
     dt = jnp.asarray(dt, dtype)
     j_dn, j_up = -f["jerk_min"] * dt, f["jerk_max"] * dt
     b_up = _brake_floor(f["vel_min"], j_up, dt, f["acc_min"])
@@ -378,7 +412,8 @@ def _solve(side: _Side, dt, pos, vel, acc):
     xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry)[0]
     # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
     # below the top is a root of the residual (case 0, implicit gradient).
-    infeasible = r_bot > tol
+    # Flag only beyond tol past the untightened limits (LIMIT_MARGIN).
+    infeasible = r_bot > tol + LIMIT_MARGIN[np.dtype(pos.dtype)]
     cap_ok = g_cap <= 0
     case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0))
     x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, jnp.where(cap_ok, cap, xl)))
@@ -512,10 +547,12 @@ def safe_position_range(limits: JointLimits, dt, pos, vel, acc):
 def action_to_acceleration(action, acc_lo, acc_hi):
     """Paper eq. (5): ``acc_lo + (1 + action) / 2 (acc_hi - acc_lo)``.
 
-    ``action`` is clipped into [-1, 1] first, so any policy output is safe.
+    ``action`` is clipped into [-1, 1] first, so any policy output is safe, and
+    the result into ``[acc_lo, acc_hi]``.
     """
     action = jnp.clip(action, -1.0, 1.0)
-    return acc_lo + 0.5 * (1.0 + action) * (acc_hi - acc_lo)
+    # The clip keeps rounding from stepping outside the range at its ends.
+    return jnp.clip(acc_lo + 0.5 * (1.0 + action) * (acc_hi - acc_lo), acc_lo, acc_hi)
 
 
 def acceleration_to_action(acc_next, acc_lo, acc_hi):

@@ -1,0 +1,103 @@
+"""What the float32 policy costs in range width.
+
+``python benchmarks/float32_policy.py [--freqs 1,2.5,4,10,20,240] [--robots 64]``
+
+In float32 the position, velocity and jerk limits are tightened by
+``jaxsafe.ranges.LIMIT_MARGIN`` (twice the solver's float32 tolerance) and the
+state is integrated as a double word (``step_compensated``), so that float32
+rounding never becomes a violation (``tests/test_precision.py``). This script
+measures the price: on states of float64 iiwa rollouts (random and bang-bang
+actions), the float32 range at the same state rounded to float32 against the
+float64 range, as ``width32 / width64``, per frequency (median, p10, p1,
+minimum), and how far the float32 range reaches outside the float64 one
+(``outside``, rad/s^2; 0 means it never does). Writes
+``benchmarks/results/float32_policy_<machine>.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from throughput import machine  # noqa: E402
+
+import jaxsafe as js  # noqa: E402
+from jaxsafe.ranges import LIMIT_MARGIN  # noqa: E402
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+MIN_WIDTH = 1e-6  # rad/s^2: point ranges (a joint braking hard at a limit) are not rated
+
+
+def states(freq: float, robots: int, seed: int):
+    """Visited float64 states of iiwa rollouts, ``(pos, vel, acc)`` flattened per joint."""
+    dt = 1.0 / freq
+    limits = js.JointLimits.iiwa7(dt)
+    steps = int(max(20, min(10 * freq, 400)))
+    key = jax.random.PRNGKey(seed)
+    half = robots // 2
+    rand = jax.random.uniform(key, (steps, half, 7), minval=-1, maxval=1)
+    flips = jax.random.bernoulli(jax.random.fold_in(key, 1), min(0.15, 20 / freq),
+                                 (steps, robots - half, 7))
+    bang = jnp.cumprod(jnp.where(flips, -1.0, 1.0), axis=0)
+    z = jnp.zeros((robots, 7))
+    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(jnp.concatenate([rand, bang], 1))
+    return limits, tr.pos[1:], tr.vel[1:], tr.acc[1:]
+
+
+def measure(freq: float, robots: int, seed: int = 0) -> dict:
+    dt = 1.0 / freq
+    limits, pos, vel, acc = states(freq, robots, seed)
+    lo64, hi64 = js.safe_acceleration_range(limits, dt, pos, vel, acc)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    lo32, hi32 = js.safe_acceleration_range(limits.astype(np.float32), np.float32(dt),
+                                            f32(pos), f32(vel), f32(acc))
+    lo32, hi32 = (np.asarray(x, np.float64) for x in (lo32, hi32))
+    lo64, hi64 = np.asarray(lo64), np.asarray(hi64)
+    w64 = hi64 - lo64
+    rated = w64 > MIN_WIDTH
+    ratio = (hi32 - lo32)[rated] / w64[rated]
+    return {"freq": freq, "states": int(rated.sum()),
+            "median": float(np.median(ratio)), "p10": float(np.percentile(ratio, 10)),
+            "p1": float(np.percentile(ratio, 1)), "min": float(ratio.min()),
+            "outside": float(max((hi32 - hi64).max(), (lo64 - lo32).max(), 0.0))}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--freqs", default="1,2.5,4,10,20,240")
+    parser.add_argument("--robots", type=int, default=64)
+    parser.add_argument("--tag", default=None)
+    args = parser.parse_args(argv)
+    rows = [measure(float(f), args.robots) for f in args.freqs.split(",")]
+    info = machine()
+    margin = LIMIT_MARGIN[np.dtype(np.float32)]
+    lines = ["# Cost of the float32 policy in range width", "", f"Machine: {info}", "",
+             f"float32 limits tightened by LIMIT_MARGIN = {margin:.3e} of the span; width of "
+             "the float32 range over the float64 range at the same (rounded) state, on "
+             "float64 iiwa rollout states.", "",
+             "| freq (Hz) | states | median | p10 | p1 | min | outside float64 (rad/s^2) |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['freq']:g} | {r['states']} | {r['median']:.6f} | {r['p10']:.6f} | "
+              f"{r['p1']:.6f} | {r['min']:.6f} | {r['outside']:.2e} |" for r in rows]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    tag = args.tag or info["platform"]
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"float32_policy_{tag}.md").write_text(text)
+    (RESULTS / f"float32_policy_{tag}.json").write_text(json.dumps(
+        {"machine": info, "margin": margin, "rows": rows}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
