@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 from throughput import machine  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
-from jaxsafe.kinematics import interval_extrema, step, step_compensated  # noqa: E402
+from jaxsafe.kinematics import interval_extrema, step_compensated  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 N_JOINTS = 7
@@ -68,7 +68,9 @@ def draw_chunk(seed: int, robots: int, steps: int, dtype):
 
 
 def _excess(lo, hi, vmin, vmax):
-    return jnp.maximum(jnp.maximum(hi - vmax, vmin - lo), 0.0) / (vmax - vmin)
+    """Signed excess over the limits, as a fraction of the span: > 0 is a
+    violation; <= 0 is none, and then says how close the motion came."""
+    return jnp.maximum(hi - vmax, vmin - lo) / (vmax - vmin)
 
 
 @jax.jit
@@ -78,7 +80,7 @@ def run_chunk(limits, dt, pos0, acts):
     dt64 = dt.astype(jnp.float64)
 
     def body(carry, action):
-        (p, v, a, p_err, v_err), (p64, v64, a64), worst, worst_local, counts = carry
+        (p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts = carry
         lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
         a_next = js.action_to_acceleration(action, lo, hi)
         p1, v1, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
@@ -98,18 +100,21 @@ def run_chunk(limits, dt, pos0, acts):
             _excess(ext_s.pos_min, ext_s.pos_max, lim64.pos_min, lim64.pos_max),
             _excess(ext_s.vel_min, ext_s.vel_max, lim64.vel_min, lim64.vel_max),
         ])
-        p64n, v64n = step(p64, v64, a64, an64, dt64)
+        # The reference itself as a double word in float64 (~1e-30 relative).
+        p64n, v64n, p64_lo, v64_lo = step_compensated(p64, v64, a64, an64, dt64, p64_lo, v64_lo)
         counts = counts + jnp.stack([
             (lo > hi).sum(), (~jnp.isfinite(lo) | ~jnp.isfinite(hi)).sum(), (status != 0).sum(),
         ])
-        carry = ((p1, v1, a_next, p_err, v_err), (p64n, v64n, an64), jnp.maximum(worst, new),
+        carry = ((p1, v1, a_next, p_err, v_err), (p64n, v64n, an64, p64_lo, v64_lo),
+                 jnp.maximum(worst, new),
                  jnp.maximum(worst_local, local), counts)
         return carry, None
 
     z = jnp.zeros_like(pos0)
     z64 = z.astype(jnp.float64)
-    init = ((pos0, z, z, z, z), (pos0.astype(jnp.float64), z64, z64),
-            jnp.zeros((4, *pos0.shape)), jnp.zeros((2, *pos0.shape)), jnp.zeros(3, jnp.int64))
+    init = ((pos0, z, z, z, z), (pos0.astype(jnp.float64), z64, z64, z64, z64),
+            jnp.full((4, *pos0.shape), -jnp.inf), jnp.full((2, *pos0.shape), -jnp.inf),
+            jnp.zeros(3, jnp.int64))
     (_, _, worst, worst_local, counts), _ = jax.lax.scan(body, init, acts)
     return worst, worst_local.reshape(2, -1).max(1), counts
 
@@ -117,8 +122,8 @@ def run_chunk(limits, dt, pos0, acts):
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
     per_chunk = robots * N_JOINTS * steps
     chunks = max(int(np.ceil(joint_steps / per_chunk)), 1)
-    worst_all = np.zeros(4)
-    local_all = np.zeros(2)
+    worst_all = np.full(4, -np.inf)
+    local_all = np.full(2, -np.inf)
     counts_all = np.zeros(3, np.int64)
     cases = []  # (worst fraction, field, seed, robot)
     start = time.perf_counter()
@@ -154,7 +159,7 @@ def replay(spec: str, robots: int, steps: int, dtype) -> None:
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
-        print(f"  worst {name} violation per joint: {np.asarray(worst[k, 0])}")
+        print(f"  worst signed {name} excess per joint: {np.asarray(worst[k, 0])}")
     print(f"  empty ranges {int(counts[0])}, non-finite {int(counts[1])}, "
           f"flagged {int(counts[2])}")
 
@@ -181,7 +186,8 @@ def main(argv=None) -> int:
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
              "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits)", "",
-             "Worst violation as a fraction of the span (0 = none): of the commanded setpoint",
+             "Worst signed excess over the limits as a fraction of the span (> 0: a violation;",
+             "<= 0: none, and how close the motion came): of the commanded setpoint",
              "trajectory integrated exactly (float64) from the start, and of each interval from",
              "the state the rollout stored (double-word `step_compensated`, so the two agree",
              "to about 1e-11 of the span even in float32).", "",
@@ -191,7 +197,8 @@ def main(argv=None) -> int:
               for k, v in out["worst"].items()]
     lines += ["", f"empty ranges: {out['empty_ranges']}, non-finite outputs: "
               f"{out['nonfinite_outputs']}, flagged states: {out['flagged_states']}", "",
-              "Ten worst robots (replay: `python benchmarks/safety_campaign.py --replay S:R "
+              "Ten robots closest to (or beyond) a limit (replay: "
+              "`python benchmarks/safety_campaign.py --replay S:R "
               f"--robots {out['robots']} --steps {out['steps']} --dtype {out['dtype']}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
