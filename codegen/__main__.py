@@ -6,10 +6,14 @@ import argparse
 import pathlib
 import sys
 
-from codegen import emit_jax
+from codegen import emit_c, emit_jax
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-TARGETS = {ROOT / "jaxsafe" / "_generated" / "kinematics.py": emit_jax.render}
+TARGETS = {
+    ROOT / "jaxsafe" / "_generated" / "kinematics.py": emit_jax.render,
+    ROOT / "jaxsafe" / "native" / "jaxsafe.h": emit_c.render_header,
+    ROOT / "jaxsafe" / "native" / "jaxsafe.c": emit_c.render_source,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,388 @@
+/*@BANNER@*/
+#include "jaxsafe.h"
+
+#include <float.h>
+#include <math.h>
+
+/*@CONSTANTS@*/
+
+/* ------------------------------------------------------------------------
+ * Generated closed-form pieces (codegen/derive.py PROFILES, printed by
+ * codegen/emit_c.py with the same common-subexpression elimination as the
+ * JAX module, so every operation happens in the same order).
+ * ------------------------------------------------------------------------ */
+/*@EXPRESSIONS@*/
+
+/* ------------------------------------------------------------------------
+ * Case logic: a step-by-step port of jaxsafe/ranges.py (hand-written in
+ * codegen/native_template.c). Each function names its Python counterpart.
+ * jnp.where(c, a, b) becomes c ? a : b; where only one branch's value is
+ * used, only that branch is computed (the result is the same).
+ * ------------------------------------------------------------------------ */
+
+static inline double js_max(double a, double b) { return a > b ? a : b; }
+static inline double js_min(double a, double b) { return a < b ? a : b; }
+/* jnp.clip(x, lo, hi) = minimum(hi, maximum(lo, x)) */
+static inline double js_clip(double x, double lo, double hi) { return js_min(hi, js_max(lo, x)); }
+
+/* kinematics.safe_sqrt */
+static inline double js_safe_sqrt(double x) { return x > 0 ? sqrt(x) : 0.0; }
+
+/* kinematics._velocity_roots followed by the position maximum of
+ * kinematics.interval_extrema (the only extremum the solver needs),
+ * together with the velocity maximum. */
+static inline void js_interval_max(double pos, double vel, double acc, double acc_next, double dt,
+                                   double *pos_max, double *vel_max) {
+    double pos1, vel1;
+    jsg_interval_end(pos, vel, acc, acc_next, dt, &pos1, &vel1);
+    int cross_down = (acc > 0) && (acc_next < 0);
+    double vm = js_max(vel, vel1);
+    if (cross_down) {
+        vm = js_max(vm, jsg_interval_velocity_extremum(vel, acc, acc_next, dt));
+    }
+    double c2, c1, c0;
+    jsg_interval_velocity_coeffs(vel, acc, acc_next, dt, &c2, &c1, &c0);
+    double disc = c1 * c1 - 4.0 * c2 * c0;
+    double sign = c1 >= 0 ? 1.0 : -1.0;
+    double q = -0.5 * (c1 + sign * js_safe_sqrt(disc));
+    int has_root = disc >= 0;
+    double r1 = (has_root && c2 != 0) ? q / c2 : 0.0;
+    double r2 = (has_root && q != 0) ? c0 / q : 0.0;
+    double s1 = js_clip(r1, 0.0, 1.0), s2 = js_clip(r2, 0.0, 1.0);
+    double p1, p2, unused_v, unused_a;
+    jsg_interval_state(pos, vel, acc, acc_next, dt, s1, &p1, &unused_v, &unused_a);
+    jsg_interval_state(pos, vel, acc, acc_next, dt, s2, &p2, &unused_v, &unused_a);
+    *pos_max = js_max(js_max(pos, pos1), js_max(p1, p2));
+    *vel_max = vm;
+}
+
+/* ranges._brake_floor */
+static double js_brake_floor(double v_opp, double j_up, double dt, double a_min) {
+    double steps = js_max(ceil(jsg_brake_floor_steps_real(v_opp, j_up, dt)), 1.0);
+    return js_min(-a_min, jsg_brake_floor(v_opp, j_up, dt, steps));
+}
+
+/* ranges._rebound_excursion */
+static double js_rebound_excursion(double b, double b_other, double j_up, double dt) {
+    double n_b = ceil(b / j_up);
+    double drop = b * (n_b - 0.5) - j_up * n_b * (n_b - 1.0) / 2.0;
+    double speed = dt * (b + drop);
+    double n_o = ceil(b_other / j_up);
+    return speed * dt * (1.0 + n_b + n_o) + speed * speed / (2.0 * b_other);
+}
+
+/* ranges._make_side */
+static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp, double a_min,
+                         double a_max, double j_dn, double j_up, double brake, double brake_opp,
+                         jaxsafe_side *s) {
+    int p_finite = isfinite(p_lim) && isfinite(p_opp);
+    double span = p_lim - p_opp;
+    s->p_lim = p_finite ? p_lim : 0.0;
+    s->p_finite = p_finite ? 1.0 : 0.0;
+    s->p_scale = isfinite(span) ? span : 1.0;
+    s->v_lim = v_lim;
+    s->v_opp = v_opp;
+    s->v_scale = v_lim - v_opp;
+    s->a_min = a_min;
+    s->a_max = a_max;
+    s->j_dn = j_dn;
+    s->j_up = j_up;
+    s->brake = brake;
+    s->brake_opp = brake_opp;
+}
+
+/* ranges._sides: fits(scale) */
+static int js_fits(double scale, double b_up, double b_lo, double j_up, double j_dn, double dt,
+                   double span) {
+    double e_up = js_rebound_excursion(scale * b_up, scale * b_lo, j_up, dt);
+    double e_lo = js_rebound_excursion(scale * b_lo, scale * b_up, j_dn, dt);
+    return js_max(e_up, e_lo) <= span;
+}
+
+/* JointLimits validation (jaxsafe/limits.py _validate) for one joint. */
+static int js_limits_valid(const jaxsafe_limits *f) {
+    const double finite[6] = {f->vel_min, f->vel_max, f->acc_min, f->acc_max, f->jerk_min,
+                              f->jerk_max};
+    for (int k = 0; k < 6; ++k) {
+        if (!isfinite(finite[k])) return 0;
+    }
+    if (isnan(f->pos_min) || isnan(f->pos_max)) return 0;
+    if (!(f->pos_min < f->pos_max)) return 0;
+    if (f->pos_min == INFINITY || f->pos_max == -INFINITY) return 0;
+    if (!(f->vel_min < 0 && f->vel_max > 0)) return 0;
+    if (!(f->acc_min < 0 && f->acc_max > 0)) return 0;
+    if (!(f->jerk_min < 0 && f->jerk_max > 0)) return 0;
+    return 1;
+}
+
+/* ranges._sides */
+int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
+    if (!js_limits_valid(f)) return JAXSAFE_EINVAL_LIMITS;
+    if (!(isfinite(dt) && dt > 0)) return JAXSAFE_EINVAL_DT;
+    double j_dn = -f->jerk_min * dt, j_up = f->jerk_max * dt;
+    double b_up = js_brake_floor(f->vel_min, j_up, dt, f->acc_min);
+    double b_lo = js_brake_floor(-f->vel_max, j_dn, dt, -f->acc_max);
+    double span = f->pos_max - f->pos_min;
+    double scale = 1.0;
+    if (!js_fits(1.0, b_up, b_lo, j_up, j_dn, dt, span)) {
+        double lo = 0.0, hi = 1.0;
+        for (int k = 0; k < JS_BRAKE_SCALE_ITERATIONS; ++k) {
+            double mid = 0.5 * (lo + hi);
+            if (js_fits(mid, b_up, b_lo, j_up, j_dn, dt, span)) lo = mid;
+            else hi = mid;
+        }
+        scale = lo;
+    }
+    js_make_side(f->pos_max, f->pos_min, f->vel_max, f->vel_min, f->acc_min, f->acc_max, j_dn,
+                 j_up, scale * b_up, scale * b_lo, &out->upper);
+    js_make_side(-f->pos_min, -f->pos_max, -f->vel_min, -f->vel_max, -f->acc_max, -f->acc_min,
+                 j_up, j_dn, scale * b_lo, scale * b_up, &out->lower);
+    out->dt = dt;
+    return 0;
+}
+
+/* ranges._rebound_velocity */
+static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, double pos) {
+    if (s->p_finite == 0.0) return s->v_opp;
+    double room = js_max(pos - (s->p_lim - s->p_scale), 0.0);
+    double steps = 2.0 + ceil(s->brake_opp / s->j_up) + ceil(-s->a_min / s->j_up);
+    double lin = dt * steps;
+    double speed = 2.0 * room / (lin + sqrt(lin * lin + 2.0 * room / s->brake_opp));
+    return js_max(s->v_opp, -speed);
+}
+
+/* ranges._rebound_floor */
+static inline double js_rebound_floor(const jaxsafe_side *s, double dt, double vel, double acc,
+                                      double v_floor) {
+    double margin = js_max((vel + dt * acc / 2.0 - v_floor) / dt, 0.0);
+    double steps = js_max(ceil(jsg_rebound_floor_steps_real(margin, s->j_up)), 1.0);
+    return -jsg_rebound_floor(margin, s->j_up, steps);
+}
+
+/* ranges._crossing_setpoint */
+static inline double js_crossing_setpoint(const jaxsafe_side *s, double ramp, double floor_) {
+    return js_min(js_max(js_max(ramp, s->a_min), floor_), 0.0);
+}
+
+/* ranges._brake_step */
+static inline double js_brake_step(const jaxsafe_side *s, double acc) {
+    double b = s->brake;
+    return acc >= -b ? js_max(acc - s->j_dn, -b) : js_min(-b, acc + s->j_up);
+}
+
+/* ranges._velocity_certificate_peak */
+static inline double js_velocity_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
+                                                  double vel1, double x) {
+    if (!(x > 0)) return vel1;
+    double m = js_max(ceil(x / s->j_dn), 1.0);
+    double a_m = js_max(x - (m - 1.0) * s->j_dn, 0.0); /* last positive setpoint */
+    double v_m = vel1 + dt * (m - 1.0) * (x + a_m) / 2.0;
+    double floor_ = js_rebound_floor(s, dt, v_m, a_m, js_rebound_velocity(s, dt, pos1));
+    double cross = js_crossing_setpoint(s, a_m - s->j_dn, floor_);
+    cross = js_min(cross, a_m - DBL_MIN);
+    return jsg_interval_velocity_extremum(v_m, a_m, cross, dt);
+}
+
+/* ranges._position_certificate_peak */
+static inline double js_position_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
+                                                  double vel1, double x) {
+    double b = s->brake;
+    double jerk = s->j_dn / dt;
+    double n_ramp = js_max(floor((x + b) / s->j_dn), 0.0);
+    double t_ramp = n_ramp * dt;
+    /* Stage 1: straight ramp from x at -jerk for n_ramp intervals. */
+    double disc = x * x + 2.0 * jerk * vel1;
+    double sq = js_safe_sqrt(disc);
+    double t_root = 0.0;
+    if (disc >= 0) {
+        if (x >= 0) {
+            t_root = (x + sq) / jerk;
+        } else {
+            double denom = sq - x > 0 ? sq - x : 1.0;
+            t_root = 2.0 * vel1 / denom;
+        }
+    }
+    t_root = js_clip(t_root, 0.0, t_ramp);
+    double p_stage1, p_r, v_r, unused_v, unused_a;
+    jsg_ramp_state(pos1, vel1, x, -jerk, t_root, &p_stage1, &unused_v, &unused_a);
+    jsg_ramp_state(pos1, vel1, x, -jerk, t_ramp, &p_r, &v_r, &unused_a);
+    double a_r = x - n_ramp * s->j_dn;
+    /* Stage 2: the partial interval onto the floor (or up toward it). */
+    double y = js_brake_step(s, a_r);
+    double p_stage2, unused_vm;
+    js_interval_max(p_r, v_r, a_r, y, dt, &p_stage2, &unused_vm);
+    /* Stage 3: hold the floor until the velocity crosses zero. */
+    double p_h, v_h;
+    jsg_interval_end(p_r, v_r, a_r, y, dt, &p_h, &v_h);
+    double p_stage3 = v_h > 0 ? jsg_hold_peak(p_h, v_h, y) : p_h;
+    return js_max(js_max(p_stage1, p_stage2), p_stage3);
+}
+
+/* ranges._certificate_tail */
+static inline double js_certificate_tail(const jaxsafe_side *s, double dt, double pos, double vel,
+                                         double acc) {
+    double pos_next = js_brake_step(s, acc);
+    double vel_next;
+    double ramp = acc - s->j_dn;
+    if (acc > 0) {
+        if (ramp > 0) {
+            vel_next = ramp;
+        } else {
+            double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos));
+            vel_next = js_crossing_setpoint(s, ramp, floor_);
+        }
+    } else {
+        vel_next = js_min(acc + s->j_up, 0.0);
+    }
+    return js_min(pos_next, vel_next);
+}
+
+/* ranges._residual */
+static double js_residual(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
+                          double x) {
+    double ext_pos_max, ext_vel_max, pos1, vel1;
+    js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max);
+    jsg_interval_end(pos, vel, acc, x, dt, &pos1, &vel1);
+    double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
+    double r_vel = (v_peak - s->v_lim) / s->v_scale;
+    double r_pos = -1.0;
+    if (s->p_finite != 0.0) {
+        double p_peak = js_max(ext_pos_max, js_position_certificate_peak(s, dt, pos1, vel1, x));
+        r_pos = (p_peak - s->p_lim) / s->p_scale;
+    }
+    return js_max(r_vel, r_pos);
+}
+
+/* ranges._accepted_upper_bound */
+static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, double pos,
+                                             double vel, double acc, double tol) {
+    double v_max = s->v_lim + tol * s->v_scale;
+    double c = vel + dt * acc / 2.0 - v_max;
+    double x_vel = 0.0;
+    if (c <= 0) {
+        double arg = js_max(0.25 - 2.0 * c / (dt * s->j_dn), 0.25);
+        x_vel = s->j_dn * (sqrt(arg) - 0.5);
+    }
+    if (s->p_finite == 0.0) return js_min(x_vel, INFINITY);
+    double p_max = s->p_lim + tol * s->p_scale;
+    double b = s->brake;
+    double p0_ = pos + vel * dt + dt * dt * acc / 3.0, k = dt * dt / 6.0;
+    double v0_ = vel + dt * acc / 2.0, h = dt / 2.0;
+    double x_lin = (p_max - p0_) / k;
+    double x_pos;
+    if (v0_ + h * x_lin <= 0) {
+        x_pos = x_lin;
+    } else {
+        double qa = h * h / (2.0 * b), qb = k + v0_ * h / b;
+        double qc = p0_ + v0_ * v0_ / (2.0 * b) - p_max;
+        double disc = qb * qb - 4.0 * qa * qc;
+        x_pos = (-qb + js_safe_sqrt(disc)) / (2.0 * qa);
+    }
+    return js_min(x_vel, js_max(x_pos, -b));
+}
+
+/* ranges._solve: the largest accepted setpoint of one side; *infeasible set
+ * when even the bottom's residual exceeds the tolerance. */
+static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
+                       int *infeasible) {
+    const double tol = JS_FEASIBILITY_TOL;
+    /* ranges._bounds */
+    double top = js_min(acc + s->j_up, s->a_max);
+    double bottom = js_min(js_max(acc - s->j_dn, s->a_min), top);
+    double r_bot = js_residual(s, dt, pos, vel, acc, bottom);
+    *infeasible = r_bot > tol;
+    if (*infeasible) return bottom; /* case 2 */
+    double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
+    double r_cap = js_residual(s, dt, pos, vel, acc, cap);
+    /* The acceptance level lies in [tol / 2, tol]: a cap at or below tol / 2
+     * is accepted whatever the level (case 1 if cap == top, else case 0). */
+    if (r_cap <= 0.5 * tol) return cap;
+    double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
+    double level = js_clip(js_residual(s, dt, pos, vel, acc, tail), 0.5 * tol, tol);
+    double g_bot = r_bot - level, g_cap = r_cap - level;
+    if (g_cap <= 0) return cap;
+    /* Bracketing: Illinois on odd iterations, bisection on even ones. Where
+     * the bottom is not accepted the iterations run on a dummy bracket. */
+    int bracketed = (g_bot <= 0) && (g_cap > 0);
+    double xl = bottom, gl = bracketed ? g_bot : -1.0;
+    double xh = cap, gh = bracketed ? g_cap : 1.0;
+    int last = 0;
+    for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
+        double x;
+        if (k % 2 == 1) {
+            x = xh - gh * (xh - xl) / (gh - gl);
+        } else {
+            x = 0.5 * (xl + xh);
+        }
+        x = js_clip(x, xl, xh);
+        double gx = js_residual(s, dt, pos, vel, acc, x) - level;
+        if (gx <= 0) {
+            if (last == 1) gh = gh / 2.0;
+            xl = x;
+            gl = gx;
+            last = 1;
+        } else {
+            if (last == -1) gl = gl / 2.0;
+            xh = x;
+            gh = gx;
+            last = -1;
+        }
+    }
+    return xl;
+}
+
+/* ranges.safe_acceleration_range_with_status, one joint. */
+int jaxsafe_range_prepared(const jaxsafe_prepared *p, double pos, double vel, double acc,
+                           double *lo, double *hi) {
+    double dt = p->dt;
+    if (!(isfinite(pos) && isfinite(vel) && isfinite(acc) && isfinite(dt))) {
+        double fb = js_clip(isfinite(acc) ? acc : 0.0, -p->lower.a_max, p->upper.a_max);
+        *lo = fb;
+        *hi = fb;
+        return JAXSAFE_NONFINITE;
+    }
+    int bad_hi, bad_lo;
+    double h = js_solve(&p->upper, dt, pos, vel, acc, &bad_hi);
+    double l = -js_solve(&p->lower, dt, -pos, -vel, -acc, &bad_lo);
+    int empty = (l > h) && !bad_hi && !bad_lo;
+    if (bad_hi || bad_lo || empty) {
+        double recovery = bad_hi ? h : l;
+        if (bad_hi && bad_lo) recovery = vel > 0 ? h : l;
+        if (empty) recovery = 0.5 * (l + h);
+        l = recovery;
+        h = recovery;
+    }
+    *lo = l;
+    *hi = h;
+    return (bad_hi ? JAXSAFE_UPPER_UNRECOVERABLE : 0) | (bad_lo ? JAXSAFE_LOWER_UNRECOVERABLE : 0)
+           | (empty ? JAXSAFE_EMPTY : 0);
+}
+
+int jaxsafe_range(const jaxsafe_limits *lim, double dt, double pos, double vel, double acc,
+                  double *lo, double *hi) {
+    jaxsafe_prepared p;
+    int err = jaxsafe_prepare(lim, dt, &p);
+    if (err != 0) return err;
+    return jaxsafe_range_prepared(&p, pos, vel, acc, lo, hi);
+}
+
+int jaxsafe_range_n(const jaxsafe_prepared *prep, size_t n, const double *pos,
+                    const double *vel, const double *acc, double *lo, double *hi, int *status) {
+    int all = 0;
+    for (size_t i = 0; i < n; ++i) {
+        int st = jaxsafe_range_prepared(&prep[i], pos[i], vel[i], acc[i], &lo[i], &hi[i]);
+        if (status) status[i] = st;
+        all |= st;
+    }
+    return all;
+}
+
+void jaxsafe_step(double pos, double vel, double acc, double acc_next, double dt,
+                  double *pos_next, double *vel_next) {
+    jsg_interval_end(pos, vel, acc, acc_next, dt, pos_next, vel_next);
+}
+
+double jaxsafe_action_to_acceleration(double action, double lo, double hi) {
+    double a = js_clip(action, -1.0, 1.0);
+    return lo + 0.5 * (1.0 + a) * (hi - lo);
+}
