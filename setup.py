@@ -13,7 +13,7 @@ setup(
             sources=["jaxsafe/native/_binding.c", "jaxsafe/native/jaxsafe.c"],
             include_dirs=["jaxsafe/native"],
             depends=["jaxsafe/native/jaxsafe.h"],
-            extra_compile_args=["-O2", "-ffp-contract=off"],
+            extra_compile_args=["-O3", "-ffp-contract=off"],
         )
     ],
 )

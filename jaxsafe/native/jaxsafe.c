@@ -104,11 +104,14 @@ static inline double js_safe_sqrt(double x) { return x > 0 ? sqrt(x) : 0.0; }
 
 /* kinematics._velocity_roots followed by the position maximum of
  * kinematics.interval_extrema (the only extremum the solver needs),
- * together with the velocity maximum. */
+ * together with the velocity maximum and the end state (the step map). */
 static inline void js_interval_max(double pos, double vel, double acc, double acc_next, double dt,
-                                   double *pos_max, double *vel_max) {
+                                   double *pos_max, double *vel_max, double *pos_end,
+                                   double *vel_end) {
     double pos1, vel1;
     jsg_interval_end(pos, vel, acc, acc_next, dt, &pos1, &vel1);
+    *pos_end = pos1;
+    *vel_end = vel1;
     int cross_down = (acc > 0) && (acc_next < 0);
     double vm = js_max(vel, vel1);
     if (cross_down) {
@@ -148,7 +151,7 @@ static double js_rebound_excursion(double b, double b_other, double j_up, double
 /* ranges._make_side */
 static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp, double a_min,
                          double a_max, double j_dn, double j_up, double brake, double brake_opp,
-                         jaxsafe_side *s) {
+                         double dt, jaxsafe_side *s) {
     int p_finite = isfinite(p_lim) && isfinite(p_opp);
     double span = p_lim - p_opp;
     s->p_lim = p_finite ? p_lim : 0.0;
@@ -163,6 +166,9 @@ static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp,
     s->j_up = j_up;
     s->brake = brake;
     s->brake_opp = brake_opp;
+    double steps = 2.0 + ceil(brake_opp / j_up) + ceil(-a_min / j_up);
+    s->rebound_lin = dt * steps;
+    s->jerk = j_dn / dt;
 }
 
 /* ranges._sides: fits(scale) */
@@ -208,9 +214,9 @@ int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
         scale = lo;
     }
     js_make_side(f->pos_max, f->pos_min, f->vel_max, f->vel_min, f->acc_min, f->acc_max, j_dn,
-                 j_up, scale * b_up, scale * b_lo, &out->upper);
+                 j_up, scale * b_up, scale * b_lo, dt, &out->upper);
     js_make_side(-f->pos_min, -f->pos_max, -f->vel_min, -f->vel_max, -f->acc_max, -f->acc_min,
-                 j_up, j_dn, scale * b_lo, scale * b_up, &out->lower);
+                 j_up, j_dn, scale * b_lo, scale * b_up, dt, &out->lower);
     out->dt = dt;
     return 0;
 }
@@ -218,9 +224,9 @@ int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
 /* ranges._rebound_velocity */
 static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, double pos) {
     if (s->p_finite == 0.0) return s->v_opp;
+    (void)dt; /* lin = dt * steps is hoisted into the side (js_make_side) */
     double room = js_max(pos - (s->p_lim - s->p_scale), 0.0);
-    double steps = 2.0 + ceil(s->brake_opp / s->j_up) + ceil(-s->a_min / s->j_up);
-    double lin = dt * steps;
+    double lin = s->rebound_lin;
     double speed = 2.0 * room / (lin + sqrt(lin * lin + 2.0 * room / s->brake_opp));
     return js_max(s->v_opp, -speed);
 }
@@ -261,7 +267,7 @@ static inline double js_velocity_certificate_peak(const jaxsafe_side *s, double 
 static inline double js_position_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
                                                   double vel1, double x) {
     double b = s->brake;
-    double jerk = s->j_dn / dt;
+    double jerk = s->jerk; /* j_dn / dt, hoisted */
     double n_ramp = js_max(floor((x + b) / s->j_dn), 0.0);
     double t_ramp = n_ramp * dt;
     /* Stage 1: straight ramp from x at -jerk for n_ramp intervals. */
@@ -283,11 +289,9 @@ static inline double js_position_certificate_peak(const jaxsafe_side *s, double 
     double a_r = x - n_ramp * s->j_dn;
     /* Stage 2: the partial interval onto the floor (or up toward it). */
     double y = js_brake_step(s, a_r);
-    double p_stage2, unused_vm;
-    js_interval_max(p_r, v_r, a_r, y, dt, &p_stage2, &unused_vm);
+    double p_stage2, unused_vm, p_h, v_h;
+    js_interval_max(p_r, v_r, a_r, y, dt, &p_stage2, &unused_vm, &p_h, &v_h);
     /* Stage 3: hold the floor until the velocity crosses zero. */
-    double p_h, v_h;
-    jsg_interval_end(p_r, v_r, a_r, y, dt, &p_h, &v_h);
     double p_stage3 = v_h > 0 ? jsg_hold_peak(p_h, v_h, y) : p_h;
     return js_max(js_max(p_stage1, p_stage2), p_stage3);
 }
@@ -315,8 +319,7 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
 static double js_residual(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
                           double x) {
     double ext_pos_max, ext_vel_max, pos1, vel1;
-    js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max);
-    jsg_interval_end(pos, vel, acc, x, dt, &pos1, &vel1);
+    js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
     double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
     double r_vel = (v_peak - s->v_lim) / s->v_scale;
     double r_pos = -1.0;
