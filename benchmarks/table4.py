@@ -5,13 +5,16 @@
 One 7-joint iiwa trajectory of ``--seconds`` seconds at each decision frequency,
 split as in the paper into action prediction (a policy MLP of training size:
 observation ``(pos / pos_max, vel / vel_max, acc / acc_max)``, 21 inputs,
-``--hidden`` tanh layers, 7 tanh outputs, random weights), safety checks (the
+``--hidden`` tanh layers, 7 tanh outputs, random float32 weights, float32 as a
+trained policy runs), safety checks (the
 safe acceleration range) and the rest (mapping the action onto the range,
 integrating the state, bookkeeping), on two paths:
 
-* C path: one decision step at a time, as on a robot: the MLP in numpy
-  (float64), the range from ``jaxsafe.native`` (``Prepared.range_with_status``),
-  the rest in numpy; each part timed with ``perf_counter`` around it.
+* C path: one decision step at a time, as on a robot: the MLP in float32
+  numpy, the range from ``jaxsafe.native`` (``Prepared.range_with_status``),
+  the action mapping and state update by ``Prepared.apply`` (C, in place);
+  the policy and the range are each timed with ``perf_counter`` around them,
+  the rest is the loop's total minus those.
 * batched JAX path: the same total number of decision steps as ``--envs``
   parallel trajectories of ``seconds / envs`` each, one jitted ``lax.scan``
   (float64; compile time excluded). The split comes from three more scans of
@@ -57,25 +60,40 @@ N_JOINTS = 7
 
 
 def mlp_params(hidden: tuple[int, ...], seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Random weights (LeCun-normal) of a 21 -> hidden... -> 7 MLP."""
+    """Random float32 weights (LeCun-normal) of a 21 -> hidden... -> 7 MLP."""
     rng = np.random.default_rng(seed)
     sizes = (3 * N_JOINTS, *hidden, N_JOINTS)
-    return [(rng.normal(0, 1 / np.sqrt(m), (m, n)), np.zeros(n))
+    return [(rng.normal(0, 1 / np.sqrt(m), (m, n)).astype(np.float32), np.zeros(n, np.float32))
             for m, n in zip(sizes[:-1], sizes[1:])]
 
 
-def mlp_numpy(params, obs: np.ndarray) -> np.ndarray:
-    x = obs
-    for w, b in params:
-        x = np.tanh(x @ w + b)
-    return x
+class NumpyPolicy:
+    """The MLP in float32 numpy with preallocated buffers (no allocation per step)."""
+
+    def __init__(self, params):
+        self.params = params
+        self.obs = np.empty(3 * N_JOINTS, np.float32)
+        self.bufs = [np.empty(w.shape[1], np.float32) for w, _ in params]
+        self.action = np.empty(N_JOINTS, np.float64)
+
+    def __call__(self, state: np.ndarray, inv_scale: np.ndarray) -> np.ndarray:
+        """Action (7,) float64 for the state ``(3, 7)`` (pos, vel, acc rows)."""
+        np.multiply(state.reshape(-1), inv_scale, out=self.obs, casting="same_kind")
+        x = self.obs
+        for (w, b), h in zip(self.params, self.bufs):
+            np.matmul(x, w, out=h)
+            np.add(h, b, out=h)
+            np.tanh(h, out=h)
+            x = h
+        self.action[:] = x
+        return self.action
 
 
 def mlp_jax(params, obs):
-    x = obs
+    x = obs.astype(jnp.float32)
     for w, b in params:
         x = jnp.tanh(x @ w + b)
-    return x
+    return x.astype(obs.dtype)
 
 
 def c_path(freq: float, seconds: float, params) -> dict:
@@ -83,8 +101,10 @@ def c_path(freq: float, seconds: float, params) -> dict:
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt)
     prep = native.prepare(limits, dt)
-    scale = np.concatenate([limits.pos_max, limits.vel_max, limits.acc_max])
-    pos, vel, acc = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+    inv_scale = 1.0 / np.concatenate([limits.pos_max, limits.vel_max, limits.acc_max])
+    policy = NumpyPolicy(params)
+    state = np.zeros((3, N_JOINTS))  # rows: pos, vel, acc (contiguous views)
+    pos, vel, acc = state
     steps = int(round(seconds * freq))
     clock = time.perf_counter
     t_policy = t_safety = 0.0
@@ -92,17 +112,14 @@ def c_path(freq: float, seconds: float, params) -> dict:
     start = clock()
     for _ in range(steps):
         t0 = clock()
-        action = mlp_numpy(params, np.concatenate([pos, vel, acc]) / scale)
+        action = policy(state, inv_scale)
         t1 = clock()
         lo, hi, status = prep.range_with_status(pos, vel, acc)
         t2 = clock()
         t_policy += t1 - t0
         t_safety += t2 - t1
         flagged += int(status.any())
-        acc_next = lo + 0.5 * (1.0 + action) * (hi - lo)
-        pos = pos + vel * dt + dt * dt * (2.0 * acc + acc_next) / 6.0
-        vel = vel + dt * (acc + acc_next) / 2.0
-        acc = acc_next
+        prep.apply(pos, vel, acc, action, lo, hi)  # eq. (5) and the step, in place (C)
     total = clock() - start
     return {"total_s": total, "policy_s": t_policy, "safety_s": t_safety,
             "rest_s": total - t_policy - t_safety, "steps": steps, "flagged_steps": flagged}
@@ -183,7 +200,8 @@ def main(argv=None) -> int:
     info["loadavg_end"] = os.getloadavg()
     lines = [f"# Table IV: compute time for a {args.seconds:g} s trajectory (7-joint iiwa)", "",
              f"Machine: {info}", "",
-             f"Policy MLP 21 -> {' -> '.join(map(str, hidden))} -> 7 (tanh), float64. "
+             f"Policy MLP 21 -> {' -> '.join(map(str, hidden))} -> 7 (tanh), float32; ranges "
+             "and states float64. "
              "Seconds (and share of the total).", "",
              "| freq | path | total | action prediction | safety checks | rest "
              "| paper, same length "

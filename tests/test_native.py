@@ -34,6 +34,9 @@ EXACT_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false --xla_cpu_max_isa=SSE4_2
                    "--xla_disable_hlo_passes=algsimp")
 RTOL = 1e-12  # the issue's equality criterion (measured: bitwise equal)
 SAFETY_TOL = 1e-9  # the library's float64 guarantee, fraction of the span (test_safety.py)
+# In-process JAX may contract a multiply-add into an FMA (module docstring): a few ulps,
+# which near 0 exceed any relative tolerance; used only where a value can be ~0.
+ULP_ATOL = 1e-15
 
 
 @pytest.fixture(scope="module")
@@ -124,6 +127,25 @@ def test_prepared_fast_path_equals_general_path_and_broadcasts():
     lo_m, _ = native.safe_acceleration_range(many, dt, pos[0], vel[0], acc[0])
     np.testing.assert_array_equal(lo_m, np.broadcast_to(lo[0:1] * 0 + prep.range(
         pos[0], vel[0], acc[0])[0], (5, 7)))
+
+
+def test_apply_maps_the_action_and_steps_in_place_like_the_library():
+    dt = 0.1
+    prep = native.prepare(js.JointLimits.iiwa7(dt), dt)
+    rng = np.random.default_rng(5)
+    pos, vel = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    acc, action = rng.uniform(-5, 5, 7), rng.uniform(-1.5, 1.5, 7)  # clipped to [-1, 1]
+    lo, hi = prep.range(pos, vel, acc)
+    a1 = np.asarray(js.action_to_acceleration(action, lo, hi))
+    p1, v1 = (np.asarray(x) for x in js.step(pos, vel, acc, a1, dt))
+    prep.apply(pos, vel, acc, action, lo, hi)
+    np.testing.assert_allclose(acc, a1, rtol=RTOL, atol=ULP_ATOL)
+    np.testing.assert_allclose(pos, p1, rtol=RTOL, atol=ULP_ATOL)
+    np.testing.assert_allclose(vel, v1, rtol=RTOL, atol=ULP_ATOL)
+    with pytest.raises(ValueError, match="action"):
+        prep.apply(pos, vel, acc, action.astype(np.float32), lo, hi)
+    with pytest.raises(ValueError, match="pos"):
+        prep.apply(pos[:3].copy(), vel, acc, action, lo, hi)
 
 
 def test_nonfinite_state_gives_the_jax_fallback_and_status():

@@ -88,6 +88,20 @@ class Prepared:
         lo, hi, _ = self.range_with_status(pos, vel, acc)
         return lo, hi
 
+    def apply(self, pos, vel, acc, action, lo, hi) -> None:
+        """Advance a state one decision step in place through its range (C loop).
+
+        All arrays 1-D C-contiguous float64 of the prepared length (``pos``,
+        ``vel``, ``acc`` writable): the setpoint
+        :func:`jaxsafe.action_to_acceleration` ``(action, lo, hi)``, then the
+        state at the next decision step (:func:`jaxsafe.step`) written into
+        ``pos``, ``vel`` and the setpoint into ``acc``. ``ValueError`` if an
+        array does not fit.
+        """
+        if not self._fast:
+            raise ValueError(f"apply needs 1-D prepared limits, got shape {self.shape}")
+        _native._apply(self._buf, pos, vel, acc, action, lo, hi)
+
     def _general(self, pos, vel, acc):
         """Convert, broadcast, then call C (any shapes that broadcast)."""
         state = {"pos": pos, "vel": vel, "acc": acc}

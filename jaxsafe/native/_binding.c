@@ -14,6 +14,10 @@
  *       writable int32 of length N. Returns False, writing nothing, if a
  *       buffer does not fit (the caller then converts and retries); with
  *       strict=True (8th argument) it raises ValueError instead.
+ *   _apply(prepared, pos, vel, acc, action, lo, hi) -> None
+ *       in place, joint i (prepared[i], all buffers of the prepared length M,
+ *       C-contiguous float64): acc_next = lo + (1 + clip(action)) / 2 (hi - lo),
+ *       (pos, vel) <- the state one step later, acc <- acc_next.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -151,11 +155,54 @@ done:
     return result;
 }
 
+static PyObject *native_apply(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    static const char *names[7] = {"prepared", "pos", "vel", "acc", "action", "lo", "hi"};
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "_apply takes 7 arguments");
+        return NULL;
+    }
+    Py_buffer buf[7];
+    int got = 0;
+    for (; got < 7; ++got) {
+        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (got >= 1 && got <= 3 ? PyBUF_WRITABLE : 0);
+        if (PyObject_GetBuffer(args[got], &buf[got], flags) < 0) goto done;
+    }
+    Py_ssize_t m = buf[0].len / (Py_ssize_t)sizeof(jaxsafe_prepared);
+    if (m <= 0 || buf[0].len != m * (Py_ssize_t)sizeof(jaxsafe_prepared)) {
+        PyErr_SetString(PyExc_ValueError, "prepared is not a prepared buffer");
+        goto done;
+    }
+    for (int k = 1; k < 7; ++k) {
+        if (!fits(&buf[k], 'd', 8, m)) {
+            PyErr_Format(PyExc_ValueError, "%s must be C-contiguous float64 of length %zd",
+                         names[k], m);
+            goto done;
+        }
+    }
+    {
+        const jaxsafe_prepared *prep = (const jaxsafe_prepared *)buf[0].buf;
+        double *pos = buf[1].buf, *vel = buf[2].buf, *acc = buf[3].buf;
+        const double *action = buf[4].buf, *lo = buf[5].buf, *hi = buf[6].buf;
+        for (Py_ssize_t i = 0; i < m; ++i) {
+            double a1 = jaxsafe_action_to_acceleration(action[i], lo[i], hi[i]);
+            jaxsafe_step(pos[i], vel[i], acc[i], a1, prep[i].dt, &pos[i], &vel[i]);
+            acc[i] = a1;
+        }
+    }
+done:
+    for (int k = 0; k < got; ++k) PyBuffer_Release(&buf[k]);
+    if (PyErr_Occurred()) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"_prepare", (PyCFunction)(void (*)(void))native_prepare, METH_FASTCALL,
      "Pack validated limits and dt into prepared C structs."},
     {"_range_into", (PyCFunction)(void (*)(void))native_range_into, METH_FASTCALL,
      "Fill lo, hi, status from prepared limits and the state."},
+    {"_apply", (PyCFunction)(void (*)(void))native_apply, METH_FASTCALL,
+     "Map actions onto ranges and advance the state one step, in place."},
     {NULL, NULL, 0, NULL},
 };
 
