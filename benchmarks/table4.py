@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=1000.0)
     parser.add_argument("--freqs", default="240,120,20,10")
     parser.add_argument("--hidden", default="256,256")
-    parser.add_argument("--envs", type=int, default=256)
+    parser.add_argument("--envs", type=int, default=1024)
     parser.add_argument("--tag", default="cpu")
     args = parser.parse_args(argv)
     freqs = [float(f) for f in args.freqs.split(",")]
