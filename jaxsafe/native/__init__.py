@@ -5,7 +5,11 @@
 the solver of :mod:`jaxsafe.ranges` ported step by step; the extension
 ``jaxsafe.native._native`` is compiled from them by ``pip install`` (no
 compiler runs at import time). Results equal the JAX float64 results within
-1e-12 relative (``tests/test_native.py``).
+1e-12 relative (bit-identical in ``tests/test_native.py``) where XLA evaluates
+the expressions as written; the default jit contracts multiply-adds into FMAs
+and rewrites a few expressions, so its last bits, and on a few states the
+root finder's path, differ (``benchmarks/results/native_vs_jit_*.md``: all
+statuses equal, at most 1.3e-6 of the acceleration span at 2.5 Hz).
 
 Two ways to call it:
 
