@@ -1,9 +1,9 @@
 """The paper's Fig. 2: the largest safe acceleration at every step vs Ruckig, one joint.
 
-``python benchmarks/fig2.py [--freqs 300,10,4] [--seconds 4] [--joint 0]``
+``python benchmarks/fig2.py [--freqs 300,10,4] [--seconds 4] [--joint 3]``
 
-From rest at 0, one iiwa joint (joint 1 by default) is driven toward its upper
-position limit at 300, 10 and 4 Hz decision steps by
+From rest at 0, each iiwa joint in turn is driven toward its upper position
+limit at 300, 10 and 4 Hz decision steps by
 
 * ours: the upper end of the safe acceleration range at every decision step
   (action +1), from the C path (``jaxsafe.native``);
@@ -19,7 +19,8 @@ method and frequency: position overshoot (max position - limit, rad and % of
 the span; <= 0 means no overshoot), the closest approach to the position limit,
 the peak velocity against its limit, the time to reach 99.9% of the position
 limit, and flagged steps (ours: status not OK; Ruckig: RuckigError, after
-which the setpoint is 0). Writes ``benchmarks/results/fig2.png`` and ``fig2.json``/``.md``.
+which the setpoint is 0), for every joint; the plot shows ``--joint`` (0-based;
+joint 4 by default). Writes ``benchmarks/results/fig2.png`` and ``fig2.json``/``.md``.
 """
 
 from __future__ import annotations
@@ -45,6 +46,9 @@ from throughput import RESULTS, machine  # noqa: E402
 import jaxsafe as js  # noqa: E402
 from jaxsafe import native  # noqa: E402
 
+# A violation counts as an overshoot above the library's float64 guarantee (fraction
+# of the span, as in tests/test_safety.py); below it is rounding at the limit.
+OVERSHOOT_TOL = 1e-9
 SAMPLES_PER_STEP_PLOT = 16  # points per interval in the plot only (numbers are exact)
 
 
@@ -137,7 +141,7 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--freqs", default="300,10,4")
     parser.add_argument("--seconds", type=float, default=4.0)
-    parser.add_argument("--joint", type=int, default=0)
+    parser.add_argument("--joint", type=int, default=3, help="plotted joint (0-based)")
     args = parser.parse_args(argv)
     freqs = [float(f) for f in args.freqs.split(",")]
     import matplotlib
@@ -151,10 +155,13 @@ def main(argv=None) -> int:
     for col, freq in enumerate(freqs):
         lim = joint_limits(1.0 / freq, args.joint)
         for method, style in (("ours", "-"), ("ruckig", "--")):
-            states, flagged = drive(method, freq, args.seconds, args.joint)
-            m = metrics(states, freq, args.joint)
-            m.update(method=method, freq=freq, flagged_steps=flagged)
-            results.append(m)
+            for joint in range(len(js.limits.IIWA7["pos"])):
+                states_j, flagged = drive(method, freq, args.seconds, joint)
+                m = metrics(states_j, freq, joint)
+                m.update(method=method, freq=freq, joint=joint + 1, flagged_steps=flagged)
+                results.append(m)
+                if joint == args.joint:
+                    states = states_j
             t, pp, vv = dense(states, freq)
             label = "ours (largest safe acc.)" if method == "ours" else "Ruckig (to limit, v=0)"
             axes[0, col].plot(t, pp, style, label=label)
@@ -169,16 +176,17 @@ def main(argv=None) -> int:
     fig.tight_layout()
     RESULTS.mkdir(parents=True, exist_ok=True)
     fig.savefig(RESULTS / "fig2.png", dpi=120)
-    lines = [f"# Fig. 2: joint {args.joint + 1} driven to its upper position limit from rest",
+    lines = ["# Fig. 2: each iiwa joint driven to its upper position limit from rest "
+             f"(plot: joint {args.joint + 1})",
              "", f"Machine: {machine()}", "",
              "Exact continuous-time extrema; overshoot > 0 means the limit was exceeded. "
              "% of span: of pos_max - pos_min or vel_max - vel_min.", "",
-             "| freq | method | pos overshoot rad (% span) | closest gap to pos limit rad | "
-             "peak vel / v_max | vel over limit % span | time to 99.9% of pos limit s | "
-             "flagged steps |", "|---|---|---|---|---|---|---|---|"]
+             "| freq | method | joint | pos overshoot rad (% span) | closest gap to pos limit "
+             "rad | peak vel / v_max | vel over limit % span | time to 99.9% of pos limit s | "
+             "flagged steps |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         lines.append(
-            f"| {r['freq']:g} Hz | {r['method']} | {r['pos_overshoot_rad']:+.3e} "
+            f"| {r['freq']:g} Hz | {r['method']} | {r['joint']} | {r['pos_overshoot_rad']:+.3e} "
             f"({r['pos_overshoot_pct_span']:+.3f}%) | {r['pos_closest_gap_rad']:.3e} | "
             f"{r['vel_peak_fraction_of_limit']:.4f} | {r['vel_peak_over_limit_pct_span']:.3f} | "
             f"{'never' if r['time_to_reach_s'] is None else format(r['time_to_reach_s'], '.3f')}"
@@ -189,8 +197,30 @@ def main(argv=None) -> int:
               "(it never stops exactly at rest there).",
               "Ruckig's setpoint is its acceleration one step ahead, executed as a linear "
               "ramp like ours. At 4 Hz its plan from rest reaches v_max within one step with "
-              "the acceleration back at 0, so every setpoint is 0 and the joint never moves."]
-    text = "\n".join(lines) + "\n"
+              "the acceleration back at 0, so every setpoint is 0 and the joint never moves "
+              "(joint 1; the others move but fall short). Its 300 Hz overshoots (joints 2, 5) "
+              "happen before any RuckigError step."]
+    summary = ["", "| freq | method | joints overshooting pos | worst pos overshoot rad | "
+               "joints over v_max | worst vel over limit % span | joints reaching 99.9% | "
+               "flagged steps (all joints) |",
+               "|---|---|---|---|---|---|---|---|"]
+    for freq in freqs:
+        for method in ("ours", "ruckig"):
+            rs = [r for r in results if r["freq"] == freq and r["method"] == method]
+            viol = lambda r, k: r["violation_fraction_of_span"][k] > OVERSHOOT_TOL
+            over = [r["joint"] for r in rs if viol(r, "pos")]
+            vover = [r["joint"] for r in rs if viol(r, "vel")]
+            reach = [r["joint"] for r in rs if r["time_to_reach_s"] is not None]
+            summary.append(
+                f"| {freq:g} Hz | {method} | {over or '-'} | "
+                f"{max(r['pos_overshoot_rad'] for r in rs):+.3e} | {vover or '-'} | "
+                f"{max(r['vel_peak_over_limit_pct_span'] for r in rs):.3f} | {reach or '-'} | "
+                f"{sum(r['flagged_steps'] for r in rs)} |")
+    summary.append("")
+    summary.append("Overshooting: the exact continuous-time checker "
+                   "(jaxsafe.trajectory_violations) reports a violation above "
+                   f"{OVERSHOOT_TOL:g} of the span (below that: float64 rounding at the limit).")
+    text = "\n".join(lines[:6] + summary + lines[6:]) + "\n"
     print(text)
     (RESULTS / "fig2.md").write_text(text)
     (RESULTS / "fig2.json").write_text(json.dumps(
