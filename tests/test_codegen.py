@@ -3,8 +3,9 @@
 import subprocess
 import sys
 
-from codegen import emit_jax
+from codegen import emit_c, emit_jax
 from codegen.__main__ import TARGETS
+from codegen.derive import PROFILES
 
 
 def test_codegen_reproduces_committed_files_byte_for_byte():
@@ -21,3 +22,13 @@ def test_runtime_does_not_import_sympy():
     code = "import jaxsafe, sys; jaxsafe.safe_acceleration_range; print('sympy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_c_path_is_generated_from_the_same_profiles():
+    names = {path.name for path in TARGETS}
+    assert {"jaxsafe.h", "jaxsafe.c"} <= names
+    source = emit_c.render_source()
+    assert "GENERATED FILE" in source and "GENERATED FILE" in emit_c.render_header()
+    for profile in PROFILES:  # every SymPy profile is printed as a C function
+        assert f"jsg_{profile.name}(" in source
+    assert "@" not in source.replace("@param", "")  # every template marker was replaced
