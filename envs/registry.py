@@ -13,6 +13,9 @@ __all__ = ["make", "registered", "default_config"]
 # kinematic environment does not import mujoco.
 _REGISTRY: dict[str, tuple[str, str, dict]] = {
     "velocity_max": ("envs.velocity_max", "VelocityMax", {}),
+    "ball_on_plate": ("envs.ball_on_plate", "BallOnPlate", {}),
+    "ball_on_plate_in_place": ("envs.ball_on_plate", "BallOnPlate", {"variant": "in_place"}),
+    "ball_on_plate_on_plate": ("envs.ball_on_plate", "BallOnPlate", {"variant": "on_plate"}),
 }
 
 

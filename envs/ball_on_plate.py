@@ -1,0 +1,355 @@
+"""Ball on plate (paper V-A.2): follow a reference roughly while balancing a ball.
+
+A square plate is fixed to the iiwa's flange and a free ball starts at rest
+at the plate's centre. The setpoints come from the policy as in every
+environment here (:mod:`envs.setpoints`); the simulated arm tracks them
+(:mod:`envs.base`). Two variants, which differ in the reward only:
+
+* ``"in_place"``: keep the ball near its start on the plate;
+* ``"on_plate"``: keep the ball on the plate.
+
+Reference trajectory (generated per episode at reset, closed form): from the
+home pose ``HOME_QPOS`` (plate level, 0.59 m in front of the base at 0.77 m),
+each joint moves by ``A_j (1 - cos(w_j t)) / 2`` with amplitude ``A_j``
+uniform in ``+-reference_amplitude`` rad and ``w_j = 2 pi f_j``, ``f_j``
+uniform in ``reference_freq`` Hz. It starts at rest at the home pose; joints
+2, 4 and 6 tilt the plate as it goes, so following it exactly lets the ball
+roll (the ``no_adaptations`` baseline, :func:`no_adaptations_policy`).
+
+Episode criteria (Table III), checked at every decision step:
+
+* tracking error: a setpoint joint position deviates from the reference by
+  more than ``tracking_tolerance`` rad;
+* balancing error: ``"in_place"``: the ball's centre moved more than
+  ``in_place_tolerance`` m from its start, in the plate's plane;
+  ``"on_plate"``: the ball left the plate (its centre beyond an edge or below
+  the plate's top surface);
+* success: neither happened during the episode.
+
+The first failure ends the episode (``done = 1``); its kind is in the
+metrics ``tracking_failed`` / ``balancing_failed`` (both 0 until then).
+:func:`episode_outcome` classifies whole episodes.
+
+Reward per step, in [0, 1]: ``(balance + 0.5 track) / 1.5`` with ``track =
+1 - min(dev / tracking_tolerance, 1)`` for the largest reference deviation
+``dev``, ``balance = 1 - min(d / in_place_tolerance, 1)`` for the ball's
+distance ``d`` from its start (``"in_place"``) or 1 while the ball is on the
+plate (``"on_plate"``); 0 at the failing step. Penalty modes shape it as in
+:func:`envs.velocity_max.reward`.
+
+Observation (``observation_size = 82``), float32, in order: setpoint position,
+velocity, acceleration (normalized, 21); the action's range ``acc_lo / acc_max``,
+``acc_hi / acc_max`` (14); the reference's position, velocity, acceleration
+now and at the next decision step (normalized, 42); the ball's position on
+the plate (x, y over the plate's half size) and its velocity in the plate
+frame (m/s) (4); the elapsed fraction of the episode (1).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+
+import jaxsafe as js
+from envs import config as cfgmod
+from envs.base import IIWA7_XML, N_ARM, ArmSimulator
+from envs.setpoints import (
+    ACTION_MODES,
+    SetpointState,
+    action_range,
+    advance,
+    float32_limits,
+    normalized,
+    rest_state,
+    soft_penalty_factor,
+)
+from envs.velocity_max import reward as shaped_reward
+
+__all__ = ["BallOnPlate", "default_config", "episode_outcome", "no_adaptations_policy",
+           "HOME_QPOS", "VARIANTS"]
+
+VARIANTS = ("in_place", "on_plate")
+# Plate level (pitch q2 - q4 + q6 = 0; joint 4 turns about -y), elbow up, in front.
+HOME_QPOS = (0.0, 0.5, 0.0, -1.2, 0.0, -1.7, 0.0)
+PLATE_HALF = 0.15      # m, half the side of the square plate
+PLATE_THICK = 0.005    # m, half the plate's thickness
+BALL_RADIUS = 0.025    # m
+BALL_MASS = 0.1        # kg
+TRACK_WEIGHT = 0.5     # weight of the reference term against the balance term in the reward
+OBS_SIZE = 3 * N_ARM + 2 * N_ARM + 6 * N_ARM + 4 + 1
+
+_ATTACH = f"""
+                    <geom name="plate" type="box" size="{PLATE_HALF} {PLATE_HALF} {PLATE_THICK}"
+                          pos="0 0 {PLATE_THICK}" contype="1" conaffinity="1" condim="3"
+                          friction="1 0.005 0.0001" mass="0.3" rgba="0.2 0.4 0.8 1"/>
+"""
+_BALL = f"""
+    <body name="ball" pos="0.6 0 0.8">
+      <freejoint name="ball"/>
+      <geom name="ball" type="sphere" size="{BALL_RADIUS}" mass="{BALL_MASS}" contype="1"
+            conaffinity="1" condim="3" friction="1 0.005 0.0001" rgba="0.9 0.1 0.1 1"/>
+    </body>
+"""
+# MJX's constraint solver: a few Newton iterations converge for one ball contact
+# (the defaults, 100 and 50, cost much more per step for nothing here).
+_SOLVER = '<option timestep="0.004166666666666667" integrator="implicitfast" iterations="4" ' \
+          'ls_iterations="8"/>'
+
+
+def model_xml() -> str:
+    """The MJCF text: ``assets/iiwa7.xml`` with the plate on the flange and the ball."""
+    text = IIWA7_XML.read_text()
+    text = text.replace("<!-- flange attachments -->", _ATTACH.strip())
+    text = text.replace("<!-- world attachments -->", _BALL.strip())
+    return text.replace('<option timestep="0.004166666666666667" integrator="implicitfast"/>',
+                        _SOLVER)
+
+
+def default_config() -> dict[str, Any]:
+    """Config fields and defaults (see the module docstring for their meaning).
+
+    ``freq`` (Hz), ``episode_seconds`` (s), ``action_mode``, ``jerk_factor``,
+    ``soft_threshold``, ``physics_dt`` (s) as in :mod:`envs.velocity_max`;
+    ``variant`` in ``VARIANTS``; ``backend`` only ``"mjx"``;
+    ``reference_amplitude`` (rad), ``reference_freq`` (Hz, ``(lo, hi)``),
+    ``tracking_tolerance`` (rad), ``in_place_tolerance`` (m),
+    ``ball_start_offset`` (m, the ball starts uniform in ``+-offset`` around
+    the centre).
+    """
+    return {
+        "variant": "in_place",
+        "freq": 20.0,
+        "episode_seconds": 5.0,
+        "action_mode": "safe",
+        "jerk_factor": 1.0,
+        "backend": "mjx",
+        "soft_threshold": 0.5,
+        "physics_dt": 1.0 / 240.0,
+        "reference_amplitude": 0.15,
+        "reference_freq": (0.1, 0.4),
+        "tracking_tolerance": 0.25,
+        "in_place_tolerance": 0.05,
+        "ball_start_offset": 0.0,
+    }
+
+
+class Reference(NamedTuple):
+    """Per-episode reference parameters: amplitude ``amp`` (rad) and ``omega`` (rad/s), ``(7,)``."""
+
+    amp: jnp.ndarray
+    omega: jnp.ndarray
+
+
+def reference_state(ref: Reference, t):
+    """Reference ``(pos, vel, acc)`` at time ``t`` (s), each ``(7,)``."""
+    c, s = jnp.cos(ref.omega * t), jnp.sin(ref.omega * t)
+    home = jnp.asarray(HOME_QPOS, jnp.float32)
+    return (home + 0.5 * ref.amp * (1.0 - c), 0.5 * ref.amp * ref.omega * s,
+            0.5 * ref.amp * ref.omega ** 2 * c)
+
+
+class BallState(NamedTuple):
+    """Everything that changes in an episode (see ``envs.velocity_max.EnvState``)."""
+
+    setpoint: SetpointState
+    acc_lo: jnp.ndarray
+    acc_hi: jnp.ndarray
+    status: jnp.ndarray
+    step: jnp.ndarray
+    physics: Any
+    reference: Reference
+    ball_start: jnp.ndarray   # (2,) m, in the plate frame
+    failed: jnp.ndarray       # float32 scalar: 1 once a criterion failed
+
+
+class BallOnPlate(Env):
+    """The ball-on-plate task; see the module docstring. ``BallOnPlate(**overrides)``."""
+
+    def __init__(self, **overrides):
+        cfg = cfgmod.merge("ball_on_plate", default_config(), overrides)
+        self.variant = cfgmod.check_choice(cfg, "variant", VARIANTS)
+        self.freq = cfgmod.check_positive(cfg, "freq")
+        self.dt = 1.0 / self.freq
+        self.episode_length = cfgmod.whole_ratio(cfgmod.check_positive(cfg, "episode_seconds"),
+                                                 self.dt, "episode_seconds")
+        self.action_mode = cfgmod.check_choice(cfg, "action_mode", ACTION_MODES)
+        self.jerk_factor = cfgmod.check_positive(cfg, "jerk_factor")
+        self._backend = cfgmod.check_choice(cfg, "backend", ("mjx",))
+        self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
+        physics_dt = cfgmod.check_positive(cfg, "physics_dt")
+        self.reference_amplitude = cfgmod.check_positive(cfg, "reference_amplitude")
+        fr = cfg["reference_freq"]
+        if (not isinstance(fr, (tuple, list)) or len(fr) != 2
+                or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in fr)
+                or not 0 < fr[0] <= fr[1]):
+            raise ValueError(f"reference_freq must be (lo, hi) with 0 < lo <= hi, got {fr!r}")
+        self.reference_freq = (float(fr[0]), float(fr[1]))
+        self.tracking_tolerance = cfgmod.check_positive(cfg, "tracking_tolerance")
+        self.in_place_tolerance = cfgmod.check_positive(cfg, "in_place_tolerance")
+        self.ball_start_offset = cfgmod.check_fraction(cfg, "ball_start_offset")
+        if self.ball_start_offset + BALL_RADIUS >= PLATE_HALF:
+            raise ValueError("ball_start_offset must keep the ball on the plate")
+        self.config = cfg
+        self.limits = float32_limits(self.dt, self.jerk_factor)
+        home = np.asarray(HOME_QPOS)
+        lim_room = np.minimum(np.asarray(self.limits.pos_max) - home,
+                              home - np.asarray(self.limits.pos_min))
+        if (self.reference_amplitude >= lim_room).any():
+            raise ValueError("reference_amplitude leaves the joint position limits")
+        self._dt32 = jnp.float32(self.dt)
+        self.sim = ArmSimulator(self.dt, physics_dt, model_xml())
+        m = self.sim.model
+        self._flange = m.body("flange").id
+        self._ball_q = m.jnt_qposadr[m.joint("ball").id]
+        self._ball_v = m.jnt_dofadr[m.joint("ball").id]
+        self._plate_top = 2.0 * PLATE_THICK
+
+    # -- brax Env interface ---------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return N_ARM
+
+    @property
+    def backend(self) -> str:
+        return self._backend
+
+    def reset(self, rng: jax.Array) -> State:
+        k_amp, k_freq, k_ball = jax.random.split(rng, 3)
+        amp = jax.random.uniform(k_amp, (N_ARM,), jnp.float32, -1.0, 1.0)
+        amp = amp * self.reference_amplitude
+        f = jax.random.uniform(k_freq, (N_ARM,), jnp.float32, *self.reference_freq)
+        ref = Reference(amp, 2.0 * jnp.pi * f)
+        setpoint = rest_state(jnp.asarray(HOME_QPOS, jnp.float32))
+        data = self.sim.init(setpoint.pos)
+        start = jax.random.uniform(k_ball, (2,), jnp.float32, -1.0, 1.0) * self.ball_start_offset
+        local = jnp.concatenate([start, jnp.float32([self._plate_top + BALL_RADIUS])])
+        world = data.xpos[self._flange] + data.xmat[self._flange] @ local
+        qpos = data.qpos.at[self._ball_q:self._ball_q + 3].set(world)
+        qpos = qpos.at[self._ball_q + 3:self._ball_q + 7].set(jnp.float32([1, 0, 0, 0]))
+        data = self.sim.forward(data.replace(qpos=qpos))
+        lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode)
+        bs = BallState(setpoint, lo, hi, status, jnp.int32(0), data, ref, start,
+                       jnp.float32(0.0))
+        zero = jnp.float32(0.0)
+        metrics = {name: zero for name in (
+            "velocity", "violation", "max_pos", "max_vel", "pos_vel_violation", "unsafe_state",
+            "tracking_error", "reference_deviation", "ball_distance", "ball_off",
+            "tracking_failed", "balancing_failed")}
+        return State(pipeline_state=bs, obs=self._obs(bs), reward=zero, done=zero,
+                     metrics=metrics, info={"step": bs.step, "setpoint": setpoint})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        bs: BallState = state.pipeline_state
+        new_sp, acc_next, report = advance(self.limits, self._dt32, bs.setpoint, bs.acc_lo,
+                                           bs.acc_hi, bs.status, action)
+        data, tracking = self.sim.track(bs.physics, bs.setpoint, acc_next)
+        step = bs.step + 1
+        q_ref, _, _ = reference_state(bs.reference, step.astype(jnp.float32) * self._dt32)
+        dev = jnp.abs(new_sp.pos - q_ref).max()
+        ball_xy, _, ball_z = self._ball_on_plate(data)
+        dist = jnp.linalg.norm(ball_xy - bs.ball_start)
+        off = (jnp.abs(ball_xy).max() > PLATE_HALF) | (ball_z < 0.0)
+        balance_bad = off if self.variant == "on_plate" else (dist > self.in_place_tolerance) | off
+        track_bad = dev > self.tracking_tolerance
+        fresh = 1.0 - bs.failed  # metrics of failure count only at the first failing step
+        tracking_failed = track_bad.astype(jnp.float32) * fresh
+        balancing_failed = balance_bad.astype(jnp.float32) * fresh * (1.0 - tracking_failed)
+        failed = jnp.maximum(bs.failed, jnp.maximum(tracking_failed, balancing_failed))
+
+        track_term = 1.0 - jnp.minimum(dev / self.tracking_tolerance, 1.0)
+        if self.variant == "in_place":
+            balance_term = 1.0 - jnp.minimum(dist / self.in_place_tolerance, 1.0)
+        else:
+            balance_term = jnp.float32(1.0)
+        base = (balance_term + TRACK_WEIGHT * track_term) / (1.0 + TRACK_WEIGHT)
+        base = base * (1.0 - failed)
+        soft = soft_penalty_factor(self.limits, new_sp, self.soft_threshold)
+        r = shaped_reward(self.action_mode, report._replace(velocity=base), soft)
+
+        lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode)
+        new = bs._replace(setpoint=new_sp, acc_lo=lo, acc_hi=hi, status=status, step=step,
+                          physics=data, failed=failed)
+        metrics = {"velocity": report.velocity, "violation": report.violation,
+                   "max_pos": report.max_pos, "max_vel": report.max_vel,
+                   "pos_vel_violation": report.pos_vel_violation,
+                   "unsafe_state": report.unsafe_state, "tracking_error": tracking,
+                   "reference_deviation": dev, "ball_distance": dist,
+                   "ball_off": off.astype(jnp.float32), "tracking_failed": tracking_failed,
+                   "balancing_failed": balancing_failed}
+        info = dict(state.info)
+        info.update(step=step, setpoint=new_sp)
+        return state.replace(pipeline_state=new, obs=self._obs(new), reward=r,
+                             done=jnp.maximum(state.done, failed), metrics=metrics, info=info)
+
+    # -- helpers --------------------------------------------------------------
+    def _ball_on_plate(self, data):
+        """Ball centre ``(xy, v_xy, z)`` in the plate frame (m, m/s; z above the top)."""
+        rot = data.xmat[self._flange]
+        rel = rot.T @ (data.qpos[self._ball_q:self._ball_q + 3] - data.xpos[self._flange])
+        vel = rot.T @ data.qvel[self._ball_v:self._ball_v + 3]
+        return rel[:2], vel[:2], rel[2] - self._plate_top
+
+    def _obs(self, bs: BallState) -> jnp.ndarray:
+        lim, sp = self.limits, bs.setpoint
+        t = bs.step.astype(jnp.float32) * self._dt32
+        now = reference_state(bs.reference, t)
+        nxt = reference_state(bs.reference, t + self._dt32)
+        ball_xy, ball_v, _ = self._ball_on_plate(bs.physics)
+        norm = lambda p, v, a: [normalized(p, lim.pos_min, lim.pos_max),
+                                normalized(v, lim.vel_min, lim.vel_max),
+                                normalized(a, lim.acc_min, lim.acc_max)]
+        frac = jnp.minimum(bs.step.astype(jnp.float32) / self.episode_length, 1.0)
+        return jnp.concatenate([
+            *norm(sp.pos, sp.vel, sp.acc), bs.acc_lo / lim.acc_max, bs.acc_hi / lim.acc_max,
+            *norm(*now), *norm(*nxt), ball_xy / PLATE_HALF, ball_v, frac[None],
+        ]).astype(jnp.float32)
+
+
+def no_adaptations_policy(env: BallOnPlate):
+    """``policy(key, obs) -> action``: follow the reference only (Table III's baseline).
+
+    Decodes the observation: the next setpoint is the reference's acceleration
+    at the next decision step plus PD feedback on the current reference error,
+    ``a = a_ref(t + dt) + w^2 (q_ref - q) + 2 w (v_ref - v)``, with
+    ``w = min(10 rad/s, 0.5 / dt)`` (stable discrete feedback at any frequency),
+    mapped onto the action's range. The ball is ignored.
+    """
+    lim = env.limits
+    w = min(10.0, 0.5 / env.dt)
+    n = N_ARM
+    denorm = lambda x, lo, hi: 0.5 * (x * (hi - lo) + hi + lo)
+
+    def policy(key, obs):
+        del key
+        q = denorm(obs[..., 0:n], lim.pos_min, lim.pos_max)
+        v = denorm(obs[..., n:2 * n], lim.vel_min, lim.vel_max)
+        lo = obs[..., 3 * n:4 * n] * lim.acc_max
+        hi = obs[..., 4 * n:5 * n] * lim.acc_max
+        q_ref = denorm(obs[..., 5 * n:6 * n], lim.pos_min, lim.pos_max)
+        v_ref = denorm(obs[..., 6 * n:7 * n], lim.vel_min, lim.vel_max)
+        a_next = denorm(obs[..., 10 * n:11 * n], lim.acc_min, lim.acc_max)
+        target = a_next + w * w * (q_ref - q) + 2.0 * w * (v_ref - v)
+        return jnp.clip(js.acceleration_to_action(target, lo, hi), -1.0, 1.0)
+
+    return policy
+
+
+def episode_outcome(metrics: dict) -> dict:
+    """Table III's fractions over episodes from per-step metrics ``(num_steps, num_envs)``.
+
+    Returns ``{"success", "balancing_error", "tracking_error"}``, fractions of
+    the episodes, summing to 1: an episode's kind is its first failure.
+    """
+    track = np.asarray(metrics["tracking_failed"]).max(axis=0) > 0
+    balance = np.asarray(metrics["balancing_failed"]).max(axis=0) > 0
+    return {"success": float(np.mean(~track & ~balance)),
+            "balancing_error": float(np.mean(balance)),
+            "tracking_error": float(np.mean(track))}
