@@ -231,9 +231,10 @@ class BallOnPlate(Env):
         data = self.sim.init(setpoint.pos)
         start = jax.random.uniform(k_ball, (2,), jnp.float32, -1.0, 1.0) * self.ball_start_offset
         local = jnp.concatenate([start, jnp.float32([self._plate_top + BALL_RADIUS])])
-        world = data.xpos[self._flange] + data.xmat[self._flange] @ local
+        world = data.xpos[self._flange] + data.xmat[self._flange] @ local.astype(data.qpos.dtype)
         qpos = data.qpos.at[self._ball_q:self._ball_q + 3].set(world)
-        qpos = qpos.at[self._ball_q + 3:self._ball_q + 7].set(jnp.float32([1, 0, 0, 0]))
+        qpos = qpos.at[self._ball_q + 3:self._ball_q + 7].set(
+            jnp.asarray([1, 0, 0, 0], data.qpos.dtype))
         data = self.sim.forward(data.replace(qpos=qpos))
         lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode)
         bs = BallState(setpoint, lo, hi, status, jnp.int32(0), data, ref, start,
@@ -295,7 +296,8 @@ class BallOnPlate(Env):
         rot = data.xmat[self._flange]
         rel = rot.T @ (data.qpos[self._ball_q:self._ball_q + 3] - data.xpos[self._flange])
         vel = rot.T @ data.qvel[self._ball_v:self._ball_v + 3]
-        return rel[:2], vel[:2], rel[2] - self._plate_top
+        f32 = lambda x: x.astype(jnp.float32)
+        return f32(rel[:2]), f32(vel[:2]), f32(rel[2] - self._plate_top)
 
     def _obs(self, bs: BallState) -> jnp.ndarray:
         lim, sp = self.limits, bs.setpoint

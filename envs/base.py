@@ -72,7 +72,6 @@ class ArmSimulator:
         gain = np.asarray(self.model.actuator_gainprm[:N_ARM, 0], np.float32)
         bias_v = np.asarray(-self.model.actuator_biasprm[:N_ARM, 2], np.float32)
         self._kv_over_kp = jnp.asarray(bias_v / gain)
-        self._qpos0 = jnp.asarray(self.model.qpos0, jnp.float32)
 
     @property
     def physics_steps_per_decision(self) -> int:
@@ -81,12 +80,16 @@ class ArmSimulator:
     def init(self, arm_qpos, qpos_rest=None) -> mjx.Data:
         """MJX data at rest with the arm at ``arm_qpos`` ``(7,)`` and the servos holding it.
 
+        The simulation runs in MJX's dtype: float32, float64 under ``jax_enable_x64``.
+
         ``qpos_rest``: the other coordinates (after the arm's), default the model's ``qpos0``.
         """
-        qpos = self._qpos0.at[:N_ARM].set(jnp.asarray(arm_qpos, jnp.float32))
-        if qpos_rest is not None:
-            qpos = qpos.at[N_ARM:].set(jnp.asarray(qpos_rest, jnp.float32))
         data = mjx.make_data(self.mjx_model)
+        dtype = data.qpos.dtype  # float32, or float64 where jax_enable_x64 is on
+        qpos = jnp.asarray(self.model.qpos0, dtype).at[:N_ARM].set(
+            jnp.asarray(arm_qpos, dtype))
+        if qpos_rest is not None:
+            qpos = qpos.at[N_ARM:].set(jnp.asarray(qpos_rest, dtype))
         data = data.replace(qpos=qpos, ctrl=data.ctrl.at[:N_ARM].set(qpos[:N_ARM]))
         return self.forward(data)
 
@@ -105,19 +108,21 @@ class ArmSimulator:
         setpoint at its end. Returns ``(data, tracking_error)``, the error a
         float32 scalar in rad.
         """
-        h = jnp.float32(self.physics_dt)
-        dt = jnp.float32(self.dt)
+        dtype = data.qpos.dtype  # the simulation's dtype (float64 under jax_enable_x64)
+        h = jnp.asarray(self.physics_dt, dtype)
+        dt = jnp.asarray(self.dt, dtype)
+        sp = [jnp.asarray(x, dtype) for x in (setpoint.pos, setpoint.vel, setpoint.acc, acc_next)]
+        kv_over_kp = self._kv_over_kp.astype(dtype)
 
         def substep(carry, k):
             d, err = carry
-            tau = (k + 1).astype(jnp.float32) * h
-            q_ref, v_ref, _ = js.interpolate(setpoint.pos, setpoint.vel, setpoint.acc,
-                                             acc_next, dt, tau)
-            d = d.replace(ctrl=d.ctrl.at[:N_ARM].set(q_ref + self._kv_over_kp * v_ref))
+            tau = (k + 1).astype(dtype) * h
+            q_ref, v_ref, _ = js.interpolate(*sp, dt, tau)
+            d = d.replace(ctrl=d.ctrl.at[:N_ARM].set(q_ref + kv_over_kp * v_ref))
             d = self._compensate(mjx.step(self.mjx_model, d))
             err = jnp.maximum(err, jnp.abs(d.qpos[:N_ARM] - q_ref).max())
             return (d, err), None
 
-        (data, err), _ = jax.lax.scan(substep, (data, jnp.float32(0.0)),
+        (data, err), _ = jax.lax.scan(substep, (data, jnp.zeros((), dtype)),
                                       jnp.arange(self.substeps))
-        return data, err
+        return data, err.astype(jnp.float32)

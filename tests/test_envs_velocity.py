@@ -75,8 +75,8 @@ def test_registry_and_config_errors():
     assert env.backend == "kinematic" and env.observation_size == 36
 
 
-def test_jit_vmap_4096_shapes_and_dtypes():
-    env = _env()
+def _check_4096(mode):
+    env = _env(action_mode=mode)
     n = 4096
     reset = jax.jit(jax.vmap(env.reset))
     step = jax.jit(jax.vmap(env.step))
@@ -94,6 +94,17 @@ def test_jit_vmap_4096_shapes_and_dtypes():
     for x in state.info["setpoint"]:
         assert x.shape == (n, 7) and x.dtype == jnp.float32
     assert np.isfinite(np.asarray(state.obs)).all()
+
+
+def test_jit_vmap_4096_shapes_and_dtypes():
+    # Shapes and dtypes do not depend on the mode; penalty_hard compiles in seconds,
+    # the safe range in about 25 s on the 2-core CI machine (run by the slow test below).
+    _check_4096("penalty_hard")
+
+
+@pytest.mark.slow
+def test_jit_vmap_4096_safe():
+    _check_4096("safe")
 
 
 def test_deterministic_per_key():
