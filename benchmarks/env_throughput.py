@@ -120,6 +120,8 @@ def main() -> None:
         if t not in TASKS:
             raise ValueError(f"tasks: unknown task {t!r}; known: {list(TASKS)}")
     info = machine()
+    # Other processes on the machine distort the timings: the load is recorded with them.
+    info["loadavg_start"] = os.getloadavg()
     tag = args.tag or info["platform"]
     rows = []
     for task in tasks:
@@ -139,6 +141,7 @@ def main() -> None:
             rows.append(row)
             print(json.dumps(row), flush=True)
 
+    info["loadavg_end"] = os.getloadavg()
     header = ("| task | envs | decision steps/s | physics steps/s | bare mjx.step physics steps/s "
               "| env / bare | compile s |")
     lines = [f"# Environment throughput ({tag})", "",

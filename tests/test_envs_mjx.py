@@ -157,10 +157,11 @@ def test_velocity_mjx_safe_1000_episodes():
 @pytest.mark.parametrize("variant", ["in_place", "on_plate"])
 def test_ball_on_plate_no_adaptations_1000_episodes(variant):
     env = envs.make("ball_on_plate", variant=variant)
-    run = jax.jit(lambda key: episodes(env, key, 1000, env.episode_length,
+    run = jax.jit(lambda key: episodes(env, key, 250, env.episode_length,
                                        no_adaptations_policy(env)))
-    ep = run(jax.random.PRNGKey(2026))
-    m = {k: np.asarray(v) for k, v in ep.metrics.items()}
+    # 4 x 250 episodes: one call of 1000 hung in XLA:CPU here (all threads idle on futexes).
+    parts = [run(jax.random.PRNGKey(2026 + i)).metrics for i in range(4)]
+    m = {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=1) for k in parts[0]}
     outcome = episode_outcome(m)
     print(f"\nball_on_plate {variant} no adaptations, safe, 20 Hz, 1000 episodes: {outcome}, "
           f"tracking error max {m['tracking_error'].max():.4f} rad")
