@@ -1,0 +1,190 @@
+"""Training presets as data: one frozen :class:`Preset` per name in :data:`PRESETS`.
+
+A preset fixes everything about a run except the task, the decision frequency
+and the action mode, which come from the command line. Two presets:
+
+* ``smoke``: the README's main job. CPU, kinematic backend, small networks,
+  about 3 minutes on a 2-core machine; it must visibly learn (the average
+  normalized velocity of velocity maximization at 20 Hz rises from about 0.4,
+  random, well above it), not reach the paper's numbers.
+* ``paper``: the settings behind the reported results, for one GPU (H100
+  class). Thousands of parallel environments; a wall-clock budget
+  (``max_seconds``) stops training at the first evaluation past it, so that a
+  run, compilation included, fits in about 5 minutes whatever the card.
+
+Frequency scaling: the discount is set from a horizon in seconds,
+``discounting = exp(-dt / horizon_seconds)``, so that 20 Hz and 240 Hz weigh
+the future over the same time; the step budget is given in trajectories
+(episodes) so that 240 Hz gets 12x the steps of 20 Hz for the same number of
+episodes of 5 s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+__all__ = ["Preset", "PRESETS", "get_preset", "ppo_kwargs", "network_kwargs",
+           "num_timesteps"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """PPO and run settings; see the module docstring for the two instances.
+
+    Fields, brax ``ppo.train`` names where they map one to one:
+
+    ``backend``: environment backend (``"kinematic"`` or ``"mjx"``).
+    ``trajectories``: training budget in episodes; ``num_timesteps`` is
+    ``trajectories * episode_length``. ``max_seconds``: wall-clock budget (s)
+    checked at each evaluation, ``None`` for none. ``num_envs``: parallel
+    environments over all local devices (must divide by the device count).
+    ``batch_size``, ``num_minibatches``, ``unroll_length``,
+    ``num_updates_per_batch``, ``learning_rate``, ``entropy_cost``,
+    ``reward_scaling``, ``max_grad_norm``, ``normalize_observations``,
+    ``clipping_epsilon``, ``gae_lambda``: PPO (brax's meaning).
+    ``horizon_seconds``: discount horizon (s), see the module docstring.
+    ``num_evals``: evaluations (and checkpoints) over the run, the first at
+    step 0. ``num_eval_envs``: episodes per evaluation (deterministic policy).
+    ``policy_hidden``, ``value_hidden``: MLP layer widths. ``seed``: PRNG seed.
+    """
+
+    description: str
+    backend: str
+    trajectories: int
+    max_seconds: float | None
+    num_envs: int
+    batch_size: int
+    num_minibatches: int
+    unroll_length: int
+    num_updates_per_batch: int
+    learning_rate: float
+    entropy_cost: float
+    reward_scaling: float
+    max_grad_norm: float | None
+    normalize_observations: bool
+    clipping_epsilon: float
+    gae_lambda: float
+    horizon_seconds: float
+    num_evals: int
+    num_eval_envs: int
+    policy_hidden: tuple[int, ...]
+    value_hidden: tuple[int, ...]
+    seed: int = 0
+
+    def replace(self, **changes: Any) -> Preset:
+        """A copy with ``changes`` applied (``ValueError`` for an unknown field)."""
+        known = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ValueError(f"preset: unknown field(s) {unknown}; known: {sorted(known)}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Preset:
+        data = dict(data)
+        for key in ("policy_hidden", "value_hidden"):
+            data[key] = tuple(data[key])
+        return cls(**data)
+
+
+PRESETS: dict[str, Preset] = {
+    "smoke": Preset(
+        description="CPU, kinematic backend, a few minutes on 2 cores; must visibly learn",
+        backend="kinematic",
+        trajectories=6_000,
+        max_seconds=None,
+        num_envs=256,
+        batch_size=256,
+        num_minibatches=4,
+        unroll_length=10,
+        num_updates_per_batch=4,
+        learning_rate=1e-3,
+        entropy_cost=1e-3,
+        reward_scaling=1.0,
+        max_grad_norm=1.0,
+        normalize_observations=True,
+        clipping_epsilon=0.2,
+        gae_lambda=0.95,
+        horizon_seconds=0.5,
+        num_evals=7,
+        num_eval_envs=64,
+        policy_hidden=(32, 32),
+        value_hidden=(64, 64),
+    ),
+    "paper": Preset(
+        description="one GPU (H100 class), the settings behind the reported results",
+        backend="kinematic",
+        trajectories=200_000,
+        max_seconds=240.0,
+        num_envs=4096,
+        batch_size=1024,
+        num_minibatches=16,
+        unroll_length=20,
+        num_updates_per_batch=4,
+        learning_rate=1e-3,
+        entropy_cost=1e-3,
+        reward_scaling=1.0,
+        max_grad_norm=1.0,
+        normalize_observations=True,
+        clipping_epsilon=0.2,
+        gae_lambda=0.95,
+        horizon_seconds=0.5,
+        num_evals=21,
+        num_eval_envs=256,
+        policy_hidden=(64, 64),
+        value_hidden=(128, 128),
+    ),
+}
+
+
+def get_preset(name: str) -> Preset:
+    """The preset called ``name`` (``ValueError`` naming ``preset`` if unknown)."""
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name]
+
+
+def num_timesteps(preset: Preset, episode_length: int) -> int:
+    """Environment steps of the run: ``trajectories * episode_length``."""
+    return int(preset.trajectories) * int(episode_length)
+
+
+def discounting(preset: Preset, freq: float) -> float:
+    """Per-step discount ``exp(-dt / horizon_seconds)`` at ``freq`` Hz."""
+    return math.exp(-1.0 / (freq * preset.horizon_seconds))
+
+
+def ppo_kwargs(preset: Preset, freq: float, episode_length: int) -> dict[str, Any]:
+    """Keyword arguments of brax ``ppo.train`` that the preset fixes."""
+    return {
+        "num_timesteps": num_timesteps(preset, episode_length),
+        "episode_length": int(episode_length),
+        "num_envs": preset.num_envs,
+        "batch_size": preset.batch_size,
+        "num_minibatches": preset.num_minibatches,
+        "unroll_length": preset.unroll_length,
+        "num_updates_per_batch": preset.num_updates_per_batch,
+        "learning_rate": preset.learning_rate,
+        "entropy_cost": preset.entropy_cost,
+        "reward_scaling": preset.reward_scaling,
+        "max_grad_norm": preset.max_grad_norm,
+        "normalize_observations": preset.normalize_observations,
+        "clipping_epsilon": preset.clipping_epsilon,
+        "gae_lambda": preset.gae_lambda,
+        "discounting": discounting(preset, freq),
+        "num_evals": preset.num_evals,
+        "num_eval_envs": preset.num_eval_envs,
+        "deterministic_eval": True,
+        "seed": preset.seed,
+    }
+
+
+def network_kwargs(preset: Preset) -> dict[str, Any]:
+    """Keyword arguments of brax ``make_ppo_networks`` that the preset fixes."""
+    return {"policy_hidden_layer_sizes": tuple(preset.policy_hidden),
+            "value_hidden_layer_sizes": tuple(preset.value_hidden)}

@@ -1,0 +1,319 @@
+"""One training run: environment, brax PPO, logs, checkpoints, resume, final parameters.
+
+A run folder holds::
+
+    config.json           everything that defines the run (written first)
+    metrics.jsonl         one JSON line per evaluation: global step, wall time, metrics
+    tb/                   TensorBoard event files (tensorboardX)
+    checkpoints/<step>/   one checkpoint per evaluation (train.checkpoints)
+    final/<step>/         the final parameters, same format
+    summary.json          wall-clock segments, devices, steps, final evaluation metrics
+
+``metrics.jsonl`` rows carry ``wall_s``: seconds since the run started,
+summed over resumed segments and counting compilation, so that time to a
+given reward is read from it directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import pathlib
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+
+from train import checkpoints
+from train.presets import Preset, get_preset, network_kwargs, ppo_kwargs
+
+__all__ = ["RunConfig", "TrainResult", "train", "make_env", "default_out", "load_run_config"]
+
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+SUMMARY = "summary.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """What defines a run: task, environment config, preset (with overrides).
+
+    ``env`` holds the environment's config fields passed to ``envs.make``
+    (``freq``, ``action_mode``, ``backend`` and any others).
+    """
+
+    task: str
+    preset_name: str
+    preset: Preset
+    env: dict[str, Any]
+
+    @classmethod
+    def create(cls, task: str, freq: float, action_mode: str, preset: str = "smoke",
+               env_overrides: dict[str, Any] | None = None,
+               preset_overrides: dict[str, Any] | None = None) -> RunConfig:
+        """Validate eagerly (``ValueError`` naming the field) and build a config."""
+        if not isinstance(task, str) or not task:
+            raise ValueError(f"task must be a non-empty string, got {task!r}")
+        if isinstance(freq, bool) or not isinstance(freq, (int, float)) \
+                or not math.isfinite(freq) or freq <= 0:
+            raise ValueError(f"freq must be a finite number > 0, got {freq!r}")
+        base = get_preset(preset)
+        chosen = base.replace(**(preset_overrides or {}))
+        _check_preset(chosen)
+        env = {"freq": float(freq), "action_mode": action_mode, "backend": chosen.backend}
+        env.update(env_overrides or {})
+        return cls(task=task, preset_name=preset, preset=chosen, env=env)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"task": self.task, "preset_name": self.preset_name,
+                "preset": self.preset.to_dict(), "env": dict(self.env)}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> RunConfig:
+        return cls(task=data["task"], preset_name=data["preset_name"],
+                   preset=Preset.from_dict(data["preset"]), env=dict(data["env"]))
+
+
+def _check_preset(p: Preset) -> None:
+    positive = ("trajectories", "num_envs", "batch_size", "num_minibatches", "unroll_length",
+                "num_updates_per_batch", "learning_rate", "horizon_seconds", "num_eval_envs")
+    for name in positive:
+        value = getattr(p, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"preset.{name} must be > 0, got {value!r}")
+    if p.num_evals < 2:
+        raise ValueError(f"preset.num_evals must be >= 2 (one at step 0), got {p.num_evals!r}")
+    if (p.batch_size * p.num_minibatches) % p.num_envs:
+        raise ValueError("preset.num_envs must divide batch_size * num_minibatches "
+                         f"({p.batch_size} * {p.num_minibatches}), got {p.num_envs}")
+    if p.max_seconds is not None and not p.max_seconds > 0:
+        raise ValueError(f"preset.max_seconds must be > 0 or None, got {p.max_seconds!r}")
+
+
+def load_run_config(run: str | pathlib.Path) -> RunConfig:
+    """The :class:`RunConfig` saved in run folder ``run`` (``ValueError`` if absent)."""
+    path = pathlib.Path(run) / CONFIG
+    if not path.is_file():
+        raise ValueError(f"run: {run} has no {CONFIG} (not a run folder)")
+    return RunConfig.from_json(json.loads(path.read_text()))
+
+
+def default_out(config: RunConfig) -> pathlib.Path:
+    """``runs/<task>_<freq>hz_<action_mode>_<preset>``."""
+    freq = f"{config.env['freq']:g}".replace(".", "p")
+    return pathlib.Path("runs") / (f"{config.task}_{freq}hz_{config.env['action_mode']}_"
+                                   f"{config.preset_name}")
+
+
+def make_env(config: RunConfig):
+    """The run's environment through the ``envs`` registry."""
+    import envs
+
+    return envs.make(config.task, **config.env)
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What :func:`train` returns: final parameters, the step reached, the run folder."""
+
+    params: Any
+    step: int
+    out: pathlib.Path
+    summary: dict[str, Any]
+
+
+class _StopTraining(Exception):
+    """Raised from brax's ``policy_params_fn`` once the wall-clock budget is spent."""
+
+    def __init__(self, step: int, params: Any):
+        super().__init__(step)
+        self.step, self.params = step, params
+
+
+def _devices() -> dict[str, Any]:
+    devs = jax.local_devices()
+    return {"count": len(devs), "platform": devs[0].platform,
+            "kind": getattr(devs[0], "device_kind", str(devs[0]))}
+
+
+def _scalars(metrics: dict[str, Any]) -> dict[str, float]:
+    out = {}
+    for key, value in metrics.items():
+        arr = np.asarray(value)
+        if arr.size == 1 and np.issubdtype(arr.dtype, np.number):
+            out[key] = float(arr.reshape(()))
+    return out
+
+
+def _avg_velocity(metrics: dict[str, float]) -> float | None:
+    """Mean normalized velocity per step of brax's evaluation (episode sum / length)."""
+    if "eval/episode_velocity" not in metrics or "eval/avg_episode_length" not in metrics:
+        return None
+    return metrics["eval/episode_velocity"] / max(metrics["eval/avg_episode_length"], 1.0)
+
+
+class _Logger:
+    """metrics.jsonl, TensorBoard and a tqdm bar with the live evaluation reward."""
+
+    def __init__(self, out: pathlib.Path, total: int, initial: int, wall_offset: float,
+                 progress: bool):
+        from tensorboardX import SummaryWriter
+        from tqdm import tqdm
+
+        self.out = out
+        self.writer = SummaryWriter(str(out / "tb"))
+        self.bar = tqdm(total=total, initial=initial, unit="step", unit_scale=True,
+                        disable=not progress, dynamic_ncols=True, desc="train")
+        self.start = time.time()
+        self.wall_offset = wall_offset
+        self.last_step = initial
+
+    def wall(self) -> float:
+        return self.wall_offset + time.time() - self.start
+
+    def log(self, step: int, metrics: dict[str, Any], segment: int) -> dict[str, float]:
+        scalars = _scalars(metrics)
+        avg = _avg_velocity(scalars)
+        if avg is not None:
+            scalars["eval/avg_velocity"] = avg
+        row = {"step": int(step), "wall_s": self.wall(), "segment": segment, **scalars}
+        with open(self.out / METRICS, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        for key, value in scalars.items():
+            self.writer.add_scalar(key, value, int(step))
+        self.writer.flush()
+        self.bar.update(max(int(step) - self.last_step, 0))
+        self.last_step = max(self.last_step, int(step))
+        post = {"reward": f"{scalars.get('eval/episode_reward', float('nan')):.2f}"}
+        if avg is not None:
+            post["avg_vel"] = f"{avg:.3f}"
+        self.bar.set_postfix(post, refresh=True)
+        return row
+
+    def close(self) -> None:
+        self.bar.close()
+        self.writer.close()
+
+
+def _read_summary(out: pathlib.Path) -> dict[str, Any]:
+    path = out / SUMMARY
+    return json.loads(path.read_text()) if path.is_file() else {"segments": []}
+
+
+def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
+          env_factory: Callable[[RunConfig], Any] = make_env,
+          progress: bool = True) -> TrainResult:
+    """Train ``config`` into run folder ``out`` (resuming from its last checkpoint).
+
+    Without ``resume`` the folder must not hold a run already (``ValueError``:
+    nothing is overwritten). With ``resume`` the folder's ``config.json`` must
+    equal ``config`` and a complete, verified checkpoint must exist
+    (``checkpoints.CheckpointError`` otherwise, before anything is written);
+    training continues from its parameters and step up to the same total.
+    """
+    from brax.training.agents.ppo import checkpoint as ppo_checkpoint
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo
+
+    from train.compat import install_device_put_replicated
+
+    out = pathlib.Path(out)
+    ckpt_root = out / "checkpoints"
+    start_step, restore = 0, None
+    if resume:
+        saved = load_run_config(out)
+        if saved.to_json() != config.to_json():
+            diff = _config_diff(saved.to_json(), config.to_json())
+            raise ValueError(f"resume: the run in {out} has a different config ({diff})")
+        restore, manifest = checkpoints.load(checkpoints.latest(ckpt_root))
+        start_step = manifest["step"]
+    elif (out / CONFIG).exists() or ckpt_root.exists():
+        raise ValueError(f"out: {out} already holds a run; pass --resume or another --out")
+
+    env = env_factory(config)
+    episode_length = int(env.episode_length)
+    kwargs = ppo_kwargs(config.preset, config.env["freq"], episode_length)
+    n_dev = jax.local_device_count()
+    if kwargs["num_envs"] % n_dev:
+        raise ValueError(f"preset.num_envs ({kwargs['num_envs']}) must divide by the "
+                         f"{n_dev} local devices")
+    total = kwargs["num_timesteps"]
+    remaining = total - start_step
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1, sort_keys=True))
+    summary = _read_summary(out)
+    wall_before = sum(s["wall_s"] for s in summary["segments"])
+    segment = len(summary["segments"])
+    logger = _Logger(out, total, start_step, wall_before, progress)
+
+    net_kwargs = network_kwargs(config.preset)
+    network_factory = functools.partial(ppo_networks.make_ppo_networks, **net_kwargs)
+    net_config = ppo_checkpoint.network_config(
+        observation_size=env.observation_size, action_size=env.action_size,
+        normalize_observations=config.preset.normalize_observations,
+        network_factory=network_factory)
+    eval_every = total / (config.preset.num_evals - 1)
+    num_evals = max(math.ceil(remaining / eval_every - 1e-9), 1) + 1
+    kwargs.update(num_timesteps=max(remaining, 0), num_evals=num_evals)
+    budget = config.preset.max_seconds
+    last = {"step": start_step, "params": restore}
+
+    def policy_params_fn(step, make_policy, params):
+        del make_policy
+        if step == 0:
+            return  # the initial (or restored) parameters are not a new checkpoint
+        global_step = start_step + int(step)
+        checkpoints.save(ckpt_root, global_step, params, net_config,
+                         meta={"wall_s": logger.wall(), "segment": segment})
+        last.update(step=global_step, params=params)
+        if budget is not None and logger.wall() > budget and global_step < total:
+            raise _StopTraining(global_step, params)
+
+    def progress_fn(step, metrics):
+        logger.log(start_step + int(step), metrics, segment)
+
+    install_device_put_replicated()
+    seg_start = time.time()
+    stopped_early = False
+    try:
+        if remaining > 0:
+            _, params, _ = ppo.train(
+                environment=env, network_factory=network_factory,
+                progress_fn=progress_fn, policy_params_fn=policy_params_fn,
+                restore_params=restore, **kwargs)
+            final_step = last["step"]
+        else:
+            params, final_step = restore, start_step
+    except _StopTraining as stop:
+        params, final_step, stopped_early = stop.params, stop.step, True
+    finally:
+        logger.close()
+    seg = {"wall_s": time.time() - seg_start, "from_step": start_step, "to_step": final_step,
+           "devices": _devices(), "resumed": resume, "stopped_early": stopped_early,
+           "jax": jax.__version__}
+    summary["segments"].append(seg)
+    final = checkpoints.save(out / "final", final_step, params, net_config,
+                             meta={"wall_s": wall_before + seg["wall_s"]})
+    summary.update(total_steps=total, final_step=final_step, final=str(final.relative_to(out)),
+                   wall_s=wall_before + seg["wall_s"], episode_length=episode_length,
+                   stopped_early=stopped_early)
+    (out / SUMMARY).write_text(json.dumps(summary, indent=1, sort_keys=True))
+    return TrainResult(params=params, step=final_step, out=out, summary=summary)
+
+
+def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> str:
+    diffs = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            sub = _config_diff(va, vb, f"{prefix}{key}.")
+            if sub:
+                diffs.append(sub)
+        elif va != vb:
+            diffs.append(f"{prefix}{key}: saved {va!r}, given {vb!r}")
+    return "; ".join(diffs)
