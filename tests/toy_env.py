@@ -8,11 +8,23 @@ check of the step's interval.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 import jaxsafe as js
+
+
+class Setpoint(NamedTuple):
+    pos: jax.Array
+    vel: jax.Array
+    acc: jax.Array
+
+
+class ToyState(NamedTuple):
+    setpoint: Setpoint
 
 
 class ToyVelocityMax(Env):
@@ -29,12 +41,12 @@ class ToyVelocityMax(Env):
         z = jnp.zeros(7, jnp.float32)
         m = {k: jnp.zeros((), jnp.float32) for k in ("velocity", "violation", "max_pos",
                                                       "max_vel")}
-        return State(pipeline_state=(z, z, z), obs=self._obs(z, z, z),
+        return State(pipeline_state=ToyState(Setpoint(z, z, z)), obs=self._obs(z, z, z),
                      reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), jnp.float32),
                      metrics=m, info={})
 
     def step(self, state: State, action: jax.Array) -> State:
-        p, v, a = state.pipeline_state
+        p, v, a = state.pipeline_state.setpoint
         lim, dt = self.limits, jnp.float32(self.dt)
         lo, hi = js.safe_acceleration_range(lim, dt, p, v, a)
         a1 = js.action_to_acceleration(jnp.clip(action, -1.0, 1.0), lo, hi)
@@ -48,8 +60,8 @@ class ToyVelocityMax(Env):
                    "max_pos": jnp.max(jnp.maximum(ex.pos_max, -ex.pos_min) / lim.pos_max),
                    "max_vel": jnp.max(jnp.maximum(ex.vel_max, -ex.vel_min) / lim.vel_max)}
         state.metrics.update(metrics)
-        return state.replace(pipeline_state=(p1, v1, a1), obs=self._obs(p1, v1, a1),
-                             reward=vel)
+        return state.replace(pipeline_state=ToyState(Setpoint(p1, v1, a1)),
+                             obs=self._obs(p1, v1, a1), reward=vel)
 
     @property
     def observation_size(self) -> int:

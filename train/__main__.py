@@ -1,4 +1,4 @@
-"""Command line: ``python -m train --task velocity_max --freq 20 --action-mode safe --preset smoke``.
+"""Command line: ``python -m train --task velocity_max --freq 20 --action-mode safe``.
 
 ``--out runs/NAME`` names the run folder (default ``runs/<task>_<freq>hz_<mode>_<preset>``);
 ``--resume`` continues the run in ``--out`` from its last complete checkpoint

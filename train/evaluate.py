@@ -1,0 +1,352 @@
+"""Evaluate a run: ``python -m train.evaluate RUN --episodes 1000``.
+
+Writes ``RUN/evaluation.json`` and ``RUN/evaluation.md`` with
+
+* Table I (the paper's metrics, over ``--episodes`` episodes of the trained,
+  deterministic policy): average normalized velocity (mean over episodes of
+  the episode's mean of ``metrics['velocity']``), violation rate (fraction of
+  episodes in which at least one interval violated a limit in continuous time,
+  ``metrics['violation']``), maximum normalized position and velocity
+  (``metrics['max_pos']``, ``metrics['max_vel']``: mean over episodes of the
+  episode's maximum, and the maximum over all episodes);
+* Table II: the average velocity of a random policy (actions uniform in
+  [-1, 1]), of the trained policy and of a computed reference ("optimal"):
+  the cruise rule through the safe ranges (:mod:`train.reference`) from the
+  environment's reset states, with its limits and decision step;
+  and the trajectories until convergence read from ``metrics.jsonl``
+  (:func:`convergence`);
+* Table III (ball on plate only, when the run's task reports them): the
+  fraction of episodes that end in success and the rates of the balancing and
+  tracking errors, from the metrics named in :data:`TABLE3_METRICS`.
+
+An independent continuous-time check re-integrates every episode's
+acceleration setpoints with :func:`jaxsafe.trajectory_violations` and reports
+the worst violation (fraction of the span) next to the environment's flag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from train import checkpoints
+from train.presets import network_kwargs
+from train.runner import METRICS, SUMMARY, RunConfig, load_run_config, make_env
+
+__all__ = ["load_policy", "episode_metrics", "convergence", "evaluate",
+           "first_reaching", "optimal_reference", "TABLE3_METRICS", "CONVERGENCE_FRACTION"]
+
+# Table II's convergence point: the reward gain first reaches this fraction of
+# its final value (the paper's definition).
+CONVERGENCE_FRACTION = 0.98
+
+# Ball on plate (Table III): per-step metrics whose per-episode value is the
+# episode's last step (success) or its maximum (an error happened).
+TABLE3_METRICS = {"success": "last", "balancing_error": "max", "tracking_error_event": "max"}
+
+Policy = Callable[[jax.Array, jnp.ndarray], jnp.ndarray]
+
+
+def load_policy(folder: str | pathlib.Path, config: RunConfig, observation_size: int,
+                action_size: int, deterministic: bool = True) -> tuple[Policy, dict]:
+    """``(policy(key, obs) -> action, manifest)`` from a verified checkpoint folder.
+
+    The network is rebuilt from the run's preset (layer widths, observation
+    normalization): brax 0.14.2's own ``load_config`` fails on the
+    ``ppo_network_config.json`` it writes for default networks (a ``null``
+    kernel initializer raises ``KeyError``).
+    """
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    params, manifest = checkpoints.load(folder)
+    normalize = (running_statistics.normalize if config.preset.normalize_observations
+                 else (lambda x, y: x))
+    network = ppo_networks.make_ppo_networks(observation_size, action_size,
+                                             preprocess_observations_fn=normalize,
+                                             **network_kwargs(config.preset))
+    inference = ppo_networks.make_inference_fn(network)(params, deterministic=deterministic)
+    return (lambda key, obs: inference(obs, key)[0]), manifest
+
+
+def random_policy(action_size: int) -> Policy:
+    """Actions uniform in [-1, 1]."""
+    return lambda key, obs: jax.random.uniform(key, (obs.shape[0], action_size), obs.dtype,
+                                               -1.0, 1.0)
+
+
+def _rollout(env, policy: Policy, key: jax.Array, num_envs: int):
+    """Per-episode reductions of every metric and the setpoints, one compiled scan."""
+    steps = int(env.episode_length)
+    reset_key, run_key = jax.random.split(key)
+    first = jax.vmap(env.reset)(jax.random.split(reset_key, num_envs))
+    step = jax.vmap(env.step)
+    zeros = {k: jnp.zeros(v.shape, jnp.float32) for k, v in first.metrics.items()}
+    init = (first, zeros, {k: jnp.full(v.shape, -jnp.inf, jnp.float32) for k, v in zeros.items()},
+            jnp.zeros(first.reward.shape, jnp.float32))
+
+    def body(carry, k):
+        state, total, peak, ret = carry
+        state = step(state, policy(k, state.obs))
+        m = {k_: v.astype(jnp.float32) for k_, v in state.metrics.items()}
+        total = {k_: total[k_] + m[k_] for k_ in total}
+        peak = {k_: jnp.maximum(peak[k_], m[k_]) for k_ in peak}
+        acc = _setpoint_acc(state)
+        return (state, total, peak, ret + state.reward), acc
+
+    (last, total, peak, ret), acc = jax.lax.scan(body, init, jax.random.split(run_key, steps))
+    return first, last, total, peak, ret, acc
+
+
+def _setpoint_acc(state):
+    sp = getattr(state.pipeline_state, "setpoint", None)
+    return None if sp is None else sp.acc
+
+
+def _independent_violation(env, first, acc) -> np.ndarray | None:
+    """Worst continuous-time violation per episode (fraction of span), re-integrated."""
+    import jaxsafe as js
+
+    sp = getattr(first.pipeline_state, "setpoint", None)
+    if sp is None or acc is None or not hasattr(env, "limits"):
+        return None
+    v = js.trajectory_violations(env.limits, jnp.float32(env.dt), sp.pos, sp.vel, sp.acc, acc)
+    worst = jnp.maximum(jnp.maximum(v.pos, v.vel), jnp.maximum(v.acc, v.jerk))
+    return np.asarray(jnp.max(worst, axis=-1))
+
+
+def episode_metrics(env, policy: Policy, episodes: int, seed: int = 0,
+                    chunk: int = 1000) -> dict[str, np.ndarray]:
+    """Per-episode values ``(episodes,)``: ``velocity`` (mean per step), ``violation``
+    (1 if any step violated), ``max_pos``, ``max_vel``, ``return``, ``ct_violation``
+    (re-integrated worst violation, if the env exposes its setpoints), ``<m>_last`` /
+    ``<m>_max`` for every other metric."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    steps = int(env.episode_length)
+    run = jax.jit(lambda key, n: _rollout(env, policy, key, n), static_argnums=1)
+    parts: list[dict[str, np.ndarray]] = []
+    key = jax.random.PRNGKey(seed)
+    done = 0
+    while done < episodes:
+        n = min(chunk, episodes - done)
+        key, sub = jax.random.split(key)
+        first, last, total, peak, ret, acc = run(sub, n)
+        part = {"velocity": np.asarray(total["velocity"]) / steps,
+                "violation": (np.asarray(total["violation"]) > 0).astype(np.float64),
+                "max_pos": np.asarray(peak["max_pos"]), "max_vel": np.asarray(peak["max_vel"]),
+                "return": np.asarray(ret)}
+        for name in total:
+            if name not in ("velocity", "violation", "max_pos", "max_vel"):
+                part[f"{name}_last"] = np.asarray(last.metrics[name], np.float64)
+                part[f"{name}_max"] = np.asarray(peak[name])
+                part[f"{name}_mean"] = np.asarray(total[name]) / steps
+        ct = _independent_violation(env, first, acc)
+        if ct is not None:
+            part["ct_violation"] = ct
+        parts.append(part)
+        done += n
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def optimal_reference(env, episodes: int, seed: int = 0) -> dict[str, Any]:
+    """Table II's computed optimum: :func:`train.reference.reference_episode` from the
+    environment's reset states (``episodes`` of them), with its limits and step."""
+    from train.reference import reference_episode
+
+    first = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), episodes))
+    sp = getattr(first.pipeline_state, "setpoint", None)
+    pos0 = (jnp.zeros((episodes, env.action_size), jnp.float32) if sp is None
+            else jnp.asarray(sp.pos, jnp.float32))
+    steps = int(env.episode_length)
+    ref = jax.jit(lambda p: reference_episode(env.limits, jnp.float32(env.dt), steps, p))(pos0)
+    return {"episodes": episodes, "avg_velocity": float(jnp.mean(ref.avg_velocity)),
+            "ct_violation_max": float(jnp.max(ref.worst_violation)),
+            "policy": "cruise rule through the safe ranges (train/reference.py)"}
+
+
+def _read_metrics(run: pathlib.Path) -> list[dict[str, Any]]:
+    path = run / METRICS
+    if not path.is_file():
+        return []
+    rows: dict[int, dict] = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            row = json.loads(line)
+            rows[int(row["step"])] = row  # a resumed segment re-logs its start: keep the last
+    return [rows[s] for s in sorted(rows)]
+
+
+def convergence(rows: list[dict[str, Any]], key: str = "eval/episode_reward",
+                fraction: float = CONVERGENCE_FRACTION) -> dict[str, Any] | None:
+    """The first logged step at which ``reward - reward(0)`` reaches ``fraction`` of its
+    final value; ``None`` if there is no gain. Returns step, wall time, reward."""
+    rows = [r for r in rows if key in r]
+    if len(rows) < 2:
+        return None
+    r0, rf = rows[0][key], rows[-1][key]
+    gain = rf - r0
+    if not gain > 0:
+        return None
+    for row in rows:
+        if row[key] - r0 >= fraction * gain:
+            return {"step": int(row["step"]), "wall_s": float(row["wall_s"]),
+                    "reward": float(row[key]), "initial_reward": float(r0),
+                    "final_reward": float(rf)}
+    return None  # unreachable: the last row reaches it
+
+
+def first_reaching(rows: list[dict[str, Any]], threshold: float,
+                   key: str = "eval/avg_velocity") -> dict[str, Any] | None:
+    """The first logged evaluation with ``row[key] >= threshold`` (step, wall time)."""
+    for row in rows:
+        if row.get(key, -np.inf) >= threshold:
+            return {"step": int(row["step"]), "wall_s": float(row["wall_s"]),
+                    "value": float(row[key])}
+    return None
+
+
+def _summaries(values: dict[str, np.ndarray]) -> dict[str, Any]:
+    out = {"episodes": int(values["velocity"].shape[0]),
+           "avg_velocity": float(values["velocity"].mean()),
+           "violation_rate": float(values["violation"].mean()),
+           "max_pos_mean": float(values["max_pos"].mean()),
+           "max_pos_max": float(values["max_pos"].max()),
+           "max_vel_mean": float(values["max_vel"].mean()),
+           "max_vel_max": float(values["max_vel"].max()),
+           "return": float(values["return"].mean())}
+    if "ct_violation" in values:
+        out["ct_violation_max"] = float(values["ct_violation"].max())
+    for name, how in TABLE3_METRICS.items():
+        col = f"{name}_{how}"
+        if col in values:
+            out[f"{name}_rate"] = float((values[col] > 0).mean())
+    return out
+
+
+def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
+             checkpoint: str | pathlib.Path | None = None,
+             env_factory: Callable[[RunConfig], Any] = make_env,
+             references: bool = True) -> dict[str, Any]:
+    """Evaluate run folder ``run``; write and return ``evaluation.json``'s content."""
+    run = pathlib.Path(run)
+    config = load_run_config(run)
+    if checkpoint is None:
+        finals = checkpoints.complete_checkpoints(run / "final")
+        if not finals:
+            raise checkpoints.CheckpointError(f"run {run} has no final parameters "
+                                              "(training did not finish; resume it)")
+        checkpoint = finals[-1]
+    env = env_factory(config)
+    policy, manifest = load_policy(checkpoint, config, env.observation_size, env.action_size)
+    t0 = time.time()
+    result: dict[str, Any] = {"run": str(run), "task": config.task, "env": config.env,
+                              "preset": config.preset_name, "checkpoint": str(checkpoint),
+                              "step": manifest["step"], "seed": seed,
+                              "episode_length": int(env.episode_length)}
+    result["trained"] = _summaries(episode_metrics(env, policy, episodes, seed))
+    if references:
+        result["random"] = _summaries(
+            episode_metrics(env, random_policy(env.action_size), episodes, seed))
+        if config.task == "velocity_max":
+            # The reference is deterministic: with rest-at-zero resets every
+            # episode is the same, so a few cover random resets too.
+            result["optimal"] = optimal_reference(env, min(episodes, 100), seed)
+    rows = _read_metrics(run)
+    conv = convergence(rows)
+    if conv is not None:
+        conv["trajectories"] = conv["step"] / result["episode_length"]
+    result["convergence"] = conv
+    result["eval_interval_steps"] = (int(rows[1]["step"] - rows[0]["step"])
+                                     if len(rows) > 1 else None)
+    result["first_avg_velocity_0.90"] = first_reaching(rows, 0.90)
+    summary_path = run / SUMMARY
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        result["train_wall_s"] = summary.get("wall_s")
+        result["train_devices"] = summary["segments"][-1]["devices"] if summary.get(
+            "segments") else None
+    result["eval_wall_s"] = time.time() - t0
+    (run / "evaluation.json").write_text(json.dumps(result, indent=1, sort_keys=True))
+    (run / "evaluation.md").write_text(markdown(result))
+    return result
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def _num(x: float | None, fmt: str = ".3f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def markdown(r: dict[str, Any]) -> str:
+    """The evaluation as markdown tables (Table I, II and III where it applies)."""
+    t = r["trained"]
+    lines = [f"# Evaluation of {r['run']}", "",
+             f"Task `{r['task']}`, env {json.dumps(r['env'], sort_keys=True)}, preset "
+             f"`{r['preset']}`, checkpoint step {r['step']}, {t['episodes']} episodes of "
+             f"{r['episode_length']} steps (seed {r['seed']}).", "",
+             "## Table I", "",
+             "| avg velocity | violation rate | max pos (mean / max) | max vel (mean / max) |"
+             " ct check: worst violation |", "|---|---|---|---|---|",
+             f"| {_num(t['avg_velocity'])} | {_pct(t['violation_rate'])} | "
+             f"{_num(t['max_pos_mean'])} / {_num(t['max_pos_max'])} | "
+             f"{_num(t['max_vel_mean'])} / {_num(t['max_vel_max'])} | "
+             f"{_num(t.get('ct_violation_max'), '.2e')} |", ""]
+    if "random" in r:
+        conv = r.get("convergence") or {}
+        opt = r.get("optimal", {})
+        lines += ["## Table II", "",
+                  "| random | trained | optimal (computed) | trajectories until convergence |",
+                  "|---|---|---|---|",
+                  f"| {_num(r['random']['avg_velocity'])} | {_num(t['avg_velocity'])} | "
+                  f"{_num(opt.get('avg_velocity'))} | {_num(conv.get('trajectories'), '.0f')} |",
+                  "", f"Evaluation interval during training: {r.get('eval_interval_steps')} "
+                  "steps (convergence resolution)."]
+        first = r.get("first_avg_velocity_0.90")
+        if first:
+            lines.append(f"First evaluation with average velocity >= 0.90: step "
+                         f"{first['step']}, {first['wall_s']:.0f} s of wall-clock.")
+        lines.append("")
+    rates = {k: t.get(f"{k}_rate") for k in TABLE3_METRICS}
+    if any(v is not None for v in rates.values()):
+        lines += ["## Table III", "", "| " + " | ".join(rates) + " |",
+                  "|" + "---|" * len(rates), "| " + " | ".join(_pct(v) for v in rates.values())
+                  + " |", ""]
+    if r.get("train_wall_s") is not None:
+        lines.append(f"Training wall-clock {r['train_wall_s']:.0f} s on {r['train_devices']}.")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", help="run folder (written by python -m train)")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--checkpoint", default=None, help="a checkpoint folder (default: final)")
+    p.add_argument("--no-references", action="store_true",
+                   help="skip the random and optimal references")
+    args = p.parse_args(argv)
+    try:
+        result = evaluate(args.run, args.episodes, args.seed, args.checkpoint,
+                          references=not args.no_references)
+    except (ValueError, checkpoints.CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
