@@ -134,8 +134,8 @@ class _StopTraining(Exception):
         self.step, self.params = step, params
 
 
-def _devices() -> dict[str, Any]:
-    devs = jax.local_devices()
+def _devices(n: int) -> dict[str, Any]:
+    devs = jax.local_devices()[:n]
     return {"count": len(devs), "platform": devs[0].platform,
             "kind": getattr(devs[0], "device_kind", str(devs[0]))}
 
@@ -206,7 +206,7 @@ def _read_summary(out: pathlib.Path) -> dict[str, Any]:
 
 def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
           env_factory: Callable[[RunConfig], Any] = make_env,
-          progress: bool = True) -> TrainResult:
+          progress: bool = True, max_devices: int | None = None) -> TrainResult:
     """Train ``config`` into run folder ``out`` (resuming from its last checkpoint).
 
     Without ``resume`` the folder must not hold a run already (``ValueError``:
@@ -214,6 +214,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     equal ``config`` and a complete, verified checkpoint must exist
     (``checkpoints.CheckpointError`` otherwise, before anything is written);
     training continues from its parameters and step up to the same total.
+    ``max_devices`` limits the local devices used (default: all of them).
     """
     from brax.training.agents.ppo import checkpoint as ppo_checkpoint
     from brax.training.agents.ppo import networks as ppo_networks
@@ -238,6 +239,10 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     episode_length = int(env.episode_length)
     kwargs = ppo_kwargs(config.preset, config.env["freq"], episode_length)
     n_dev = jax.local_device_count()
+    if max_devices is not None:
+        if not 1 <= max_devices <= n_dev:
+            raise ValueError(f"max_devices must lie in [1, {n_dev}], got {max_devices!r}")
+        n_dev = max_devices
     if kwargs["num_envs"] % n_dev:
         raise ValueError(f"preset.num_envs ({kwargs['num_envs']}) must divide by the "
                          f"{n_dev} local devices")
@@ -285,7 +290,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
             _, params, _ = ppo.train(
                 environment=env, network_factory=network_factory,
                 progress_fn=progress_fn, policy_params_fn=policy_params_fn,
-                restore_params=restore, **kwargs)
+                restore_params=restore, max_devices_per_host=n_dev, **kwargs)
             final_step = last["step"]
         else:
             params, final_step = restore, start_step
@@ -294,7 +299,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     finally:
         logger.close()
     seg = {"wall_s": time.time() - seg_start, "from_step": start_step, "to_step": final_step,
-           "devices": _devices(), "resumed": resume, "stopped_early": stopped_early,
+           "devices": _devices(n_dev), "resumed": resume, "stopped_early": stopped_early,
            "jax": jax.__version__}
     summary["segments"].append(seg)
     final = checkpoints.save(out / "final", final_step, params, net_config,
