@@ -35,6 +35,8 @@ def parse(argv=None) -> argparse.Namespace:
                    help="override the preset's wall-clock budget (s)")
     p.add_argument("--num-envs", type=int, default=None, help="override preset.num_envs")
     p.add_argument("--seed", type=int, default=None, help="override preset.seed")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override any preset field (VALUE parsed as JSON), repeatable")
     p.add_argument("--env", default=None,
                    help='extra env config as JSON, e.g. \'{"episode_seconds": 5}\'')
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -54,6 +56,14 @@ def build_config(args: argparse.Namespace):
                                    ("max_seconds", args.max_seconds),
                                    ("num_envs", args.num_envs),
                                    ("seed", args.seed)) if v is not None}
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"set: expected FIELD=VALUE, got {item!r}")
+        try:
+            overrides[field] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[field] = value
     env_extra = json.loads(args.env) if args.env else {}
     if saved is not None:
         base = saved.preset.to_dict()

@@ -49,9 +49,10 @@ __all__ = ["load_policy", "episode_metrics", "convergence", "evaluate",
 # its final value (the paper's definition).
 CONVERGENCE_FRACTION = 0.98
 
-# Ball on plate (Table III): per-step metrics whose per-episode value is the
-# episode's last step (success) or its maximum (an error happened).
-TABLE3_METRICS = {"success": "last", "balancing_error": "max", "tracking_error_event": "max"}
+# Ball on plate (Table III): the per-step flags of a first failure (envs.ball_on_plate);
+# an episode failed that way if the flag's maximum over the episode is > 0, and it
+# succeeded if neither did.
+TABLE3_METRICS = {"balancing_error": "balancing_failed", "tracking_error": "tracking_failed"}
 
 Policy = Callable[[jax.Array, jnp.ndarray], jnp.ndarray]
 
@@ -226,10 +227,13 @@ def _summaries(values: dict[str, np.ndarray]) -> dict[str, Any]:
            "return": float(values["return"].mean())}
     if "ct_violation" in values:
         out["ct_violation_max"] = float(values["ct_violation"].max())
-    for name, how in TABLE3_METRICS.items():
-        col = f"{name}_{how}"
-        if col in values:
-            out[f"{name}_rate"] = float((values[col] > 0).mean())
+    flags = {name: values.get(f"{metric}_max") for name, metric in TABLE3_METRICS.items()}
+    if all(f is not None for f in flags.values()):
+        failed = np.zeros(out["episodes"], bool)
+        for name, flag in flags.items():
+            out[f"{name}_rate"] = float((flag > 0).mean())
+            failed |= flag > 0
+        out["success_rate"] = float((~failed).mean())
     return out
 
 
@@ -318,11 +322,11 @@ def markdown(r: dict[str, Any]) -> str:
             lines.append(f"First evaluation with average velocity >= 0.90: step "
                          f"{first['step']}, {first['wall_s']:.0f} s of wall-clock.")
         lines.append("")
-    rates = {k: t.get(f"{k}_rate") for k in TABLE3_METRICS}
-    if any(v is not None for v in rates.values()):
-        lines += ["## Table III", "", "| " + " | ".join(rates) + " |",
-                  "|" + "---|" * len(rates), "| " + " | ".join(_pct(v) for v in rates.values())
-                  + " |", ""]
+    if "success_rate" in t:
+        names = ["success", *TABLE3_METRICS]
+        lines += ["## Table III", "", "| " + " | ".join(names) + " |",
+                  "|" + "---|" * len(names),
+                  "| " + " | ".join(_pct(t[f"{n}_rate"]) for n in names) + " |", ""]
     if r.get("train_wall_s") is not None:
         lines.append(f"Training wall-clock {r['train_wall_s']:.0f} s on {r['train_devices']}.")
     return "\n".join(lines) + "\n"

@@ -31,7 +31,7 @@ import numpy as np
 from train import checkpoints
 from train.presets import Preset, get_preset, network_kwargs, ppo_kwargs
 
-__all__ = ["RunConfig", "TrainResult", "train", "make_env", "default_out", "load_run_config"]
+__all__ = ["RunConfig", "TrainResult", "train", "make_env", "keep_metric_keys", "default_out", "load_run_config"]
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -64,7 +64,9 @@ class RunConfig:
         base = get_preset(preset)
         chosen = base.replace(**(preset_overrides or {}))
         _check_preset(chosen)
-        env = {"freq": float(freq), "action_mode": action_mode, "backend": chosen.backend}
+        env = {"freq": float(freq), "action_mode": action_mode}
+        if _env_has_field(task, "backend"):  # ball_on_plate always simulates
+            env["backend"] = chosen.backend
         env.update(env_overrides or {})
         return cls(task=task, preset_name=preset, preset=chosen, env=env)
 
@@ -76,6 +78,15 @@ class RunConfig:
     def from_json(cls, data: dict[str, Any]) -> RunConfig:
         return cls(task=data["task"], preset_name=data["preset_name"],
                    preset=Preset.from_dict(data["preset"]), env=dict(data["env"]))
+
+
+def _env_has_field(task: str, field: str) -> bool:
+    """Whether environment ``task``'s config has ``field`` (True if ``envs`` lacks the task)."""
+    try:
+        import envs
+        return field in envs.default_config(task)
+    except (ImportError, ValueError):
+        return True
 
 
 def _check_preset(p: Preset) -> None:
@@ -110,10 +121,28 @@ def default_out(config: RunConfig) -> pathlib.Path:
 
 
 def make_env(config: RunConfig):
-    """The run's environment through the ``envs`` registry."""
+    """The run's environment through the ``envs`` registry, metrics keys kept.
+
+    brax's ``EvalWrapper`` adds ``metrics["reward"]`` at reset and its scans
+    need every step to return the same metrics keys; an environment that
+    builds a fresh metrics dict in ``step`` drops it (``TypeError`` in
+    ``lax.scan``). :func:`keep_metric_keys` carries such keys over.
+    """
     import envs
 
-    return envs.make(config.task, **config.env)
+    return keep_metric_keys(envs.make(config.task, **config.env))
+
+
+def keep_metric_keys(env):
+    """``env`` wrapped so that ``step`` keeps every metrics key of its input state."""
+    from brax.envs.base import Wrapper
+
+    class _KeepMetricKeys(Wrapper):
+        def step(self, state, action):
+            new = self.env.step(state, action)
+            return new.replace(metrics={**state.metrics, **new.metrics})
+
+    return _KeepMetricKeys(env)
 
 
 @dataclasses.dataclass
@@ -252,8 +281,12 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     if not resume:
         (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1, sort_keys=True))
     summary = _read_summary(out)
-    wall_before = sum(s["wall_s"] for s in summary["segments"])
     segment = len(summary["segments"])
+    wall_before = 0.0
+    if resume:
+        # Time up to the checkpoint counts; work after it was lost with the process.
+        wall_before = float(manifest["meta"].get("wall_s", 0.0))
+        segment = max(segment, int(manifest["meta"].get("segment", -1)) + 1)
     logger = _Logger(out, total, start_step, wall_before, progress)
 
     net_kwargs = network_kwargs(config.preset)
