@@ -1,0 +1,274 @@
+"""Training (train/): a short PPO run on two forced CPU devices, killed and resumed;
+checkpoint errors; evaluation; the optimal reference; the jax shim.
+
+The module fixture runs ``python -m train`` in a subprocess with
+``--xla_force_host_platform_device_count=2`` (brax PPO's multi-device path,
+issue 6's CPU requirement), kills it with SIGKILL once its first checkpoint is
+complete, and resumes it to the end with ``--resume``. Everything else reads
+that run folder (copies of it where a test damages it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# A tiny run: 32 envs over 2 devices, 5-step unrolls, 2 minibatches -> 320 env steps
+# per training step; 6 evaluations over 20 episodes of 100 steps (20 Hz, 5 s).
+TINY = ["--set", "num_envs=32", "--set", "batch_size=32", "--set", "num_minibatches=2",
+        "--set", "unroll_length=5", "--set", "num_updates_per_batch=1",
+        "--set", "num_evals=6", "--set", "num_eval_envs=8", "--trajectories", "20"]
+RUN_TIMEOUT_S = 300  # generous: one compile of brax PPO is ~30 s on the 2-core CPU
+POLL_S = 0.05
+
+
+def _env(devices: int) -> dict:
+    env = os.environ.copy()
+    env["XLA_FLAGS"] = (f"--xla_force_host_platform_device_count={devices} "
+                        "--xla_cpu_use_fusion_emitters=false")
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.pop("JAX_ENABLE_X64", None)
+    return env
+
+
+def _train_cmd(out: pathlib.Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "train", "--task", "velocity_max", "--freq", "20",
+            "--action-mode", "safe", "--preset", "smoke", "--out", str(out), "--no-progress",
+            *TINY, *extra]
+
+
+def _complete(out: pathlib.Path) -> list[pathlib.Path]:
+    from train import checkpoints
+
+    return checkpoints.complete_checkpoints(out / "checkpoints")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> dict:
+    """Train on 2 devices, SIGKILL after the first checkpoint, resume to the end."""
+    out = tmp_path_factory.mktemp("train") / "run"
+    proc = subprocess.Popen(_train_cmd(out), cwd=ROOT, env=_env(2), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + RUN_TIMEOUT_S
+    while not _complete(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(POLL_S)
+    killed_at = [p.name for p in _complete(out)]
+    finished_before_kill = proc.poll() is not None
+    proc.send_signal(signal.SIGKILL)
+    log1 = proc.communicate()[0]
+    assert not finished_before_kill, f"the first run ended before it was killed:\n{log1[-3000:]}"
+    assert killed_at, f"no checkpoint before the timeout:\n{log1[-3000:]}"
+    assert not (out / "final").exists()
+    # Resume with only --out: task, frequency, mode and preset come from config.json.
+    resumed = subprocess.run([sys.executable, "-m", "train", "--out", str(out), "--resume",
+                              "--no-progress"], cwd=ROOT, env=_env(2), capture_output=True,
+                             text=True, timeout=RUN_TIMEOUT_S)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    return {"out": out, "killed_at": killed_at, "stdout": resumed.stdout}
+
+
+def test_run_folder_after_kill_and_resume(run):
+    from train import checkpoints
+
+    out = run["out"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["task"] == "velocity_max" and config["env"]["freq"] == 20.0
+    assert config["preset"]["num_envs"] == 32
+    summary = json.loads((out / "summary.json").read_text())
+    seg = summary["segments"][-1]
+    assert seg["resumed"] and seg["devices"]["count"] == 2  # both forced devices used
+    first_step = int(run["killed_at"][-1])
+    assert seg["from_step"] == first_step > 0
+    assert summary["final_step"] >= summary["total_steps"] == 20 * 100
+    steps = [int(p.name) for p in _complete(out)]
+    assert steps == sorted(steps) and steps[-1] == summary["final_step"]
+    assert len(steps) == 5  # one per evaluation after step 0, across both processes
+    for folder in _complete(out):
+        checkpoints.verify(folder)
+    final = checkpoints.latest(out / "final")
+    assert checkpoints.verify(final)["step"] == summary["final_step"]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[0]["step"] == 0 and rows[-1]["step"] == summary["final_step"]
+    assert {r["segment"] for r in rows} == {0, 1}
+    walls = [r["wall_s"] for r in rows if r["segment"] == 1]
+    assert walls == sorted(walls) and walls[0] > 0
+    assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())
+    assert json.loads(run["stdout"].strip().splitlines()[-1])["final_step"] == steps[-1]
+
+
+def test_resumed_parameters_continue_from_the_checkpoint(run):
+    """The resumed segment starts from the checkpoint's parameters, not a fresh init."""
+    from train import checkpoints
+
+    out = run["out"]
+    params_ckpt, _ = checkpoints.load(out / "checkpoints" / run["killed_at"][-1])
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    first_eval = [r for r in rows if r["step"] == int(run["killed_at"][-1])]
+    assert first_eval, "the resumed run logs its restored start"
+    # The deterministic evaluation of fresh parameters gives an average velocity
+    # of ~0 (tanh of ~0 means); a restored policy is as good as it was.
+    fresh = rows[0]["eval/avg_velocity"]
+    assert first_eval[-1]["eval/avg_velocity"] != pytest.approx(fresh, abs=1e-6)
+    assert params_ckpt[1]  # policy parameters present
+
+
+def _tree_digest(folder: pathlib.Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.relative_to(folder).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _cli(argv: list[str], capsys) -> tuple[int, str]:
+    from train.__main__ import main
+
+    code = main(argv)
+    return code, capsys.readouterr().err
+
+
+def test_corrupted_checkpoint_is_a_clear_error_and_nothing_is_lost(run, tmp_path, capsys):
+    copy = tmp_path / "run"
+    shutil.copytree(run["out"], copy)
+    last = _complete(copy)[-1]
+    victim = max((p for p in last.rglob("*") if p.is_file() and p.name != "manifest.json"),
+                 key=lambda p: p.stat().st_size)
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    before = _tree_digest(copy)
+    code, err = _cli(["--out", str(copy), "--resume", "--no-progress"], capsys)
+    assert code == 2
+    assert "corrupted" in err and victim.name in err
+    assert _tree_digest(copy) == before
+
+
+def test_missing_checkpoint_and_unfinished_save(run, tmp_path, capsys):
+    from train import checkpoints
+
+    copy = tmp_path / "run"
+    shutil.copytree(run["out"], copy)
+    # An unfinished save (no manifest) is skipped: the previous one is the latest.
+    complete = _complete(copy)
+    (complete[-1] / "manifest.json").unlink()
+    assert checkpoints.latest(copy / "checkpoints") == complete[-2]
+    with pytest.raises(checkpoints.CheckpointError, match="did not finish"):
+        checkpoints.verify(complete[-1])
+    shutil.rmtree(copy / "checkpoints")
+    code, err = _cli(["--out", str(copy), "--resume", "--no-progress"], capsys)
+    assert code == 2 and "no complete checkpoint" in err
+    code, err = _cli(["--out", str(tmp_path / "nothing"), "--resume"], capsys)
+    assert code == 2 and "config.json" in err
+
+
+def test_existing_run_is_not_overwritten_and_resume_args_must_match(run, capsys):
+    before = _tree_digest(run["out"])
+    code, err = _cli(["--out", str(run["out"]), *TINY], capsys)
+    assert code == 2 and "already holds a run" in err
+    code, err = _cli(["--out", str(run["out"]), "--resume", "--freq", "240"], capsys)
+    assert code == 2 and "freq" in err
+    assert _tree_digest(run["out"]) == before
+
+
+def test_evaluate_writes_tables(run, tmp_path):
+    from train.evaluate import evaluate
+
+    copy = tmp_path / "run"
+    shutil.copytree(run["out"], copy)
+    result = evaluate(copy, episodes=16)
+    t = result["trained"]
+    assert t["episodes"] == 16 and 0.0 <= t["avg_velocity"] <= 1.0
+    assert t["violation_rate"] == 0.0  # safe mode: no continuous-time violation
+    assert t["ct_violation_max"] <= 1e-4  # float32 guarantee of the library
+    assert t["max_pos_max"] <= 1.0 + 1e-4 and t["max_vel_max"] <= 1.0 + 1e-4
+    assert result["optimal"]["avg_velocity"] > result["random"]["avg_velocity"] + 0.3
+    assert result["convergence"] is None or result["convergence"]["trajectories"] > 0
+    md = (copy / "evaluation.md").read_text()
+    assert "Table I" in md and "Table II" in md
+    assert json.loads((copy / "evaluation.json").read_text())["step"] == result["step"]
+
+
+def test_reference_is_safe_and_near_the_papers_optimum():
+    import jaxsafe as js
+    from train.reference import reference_episode
+
+    freq = 20.0
+    limits = js.JointLimits.iiwa7(1 / freq, dtype=np.float32)
+    pos0 = jnp.zeros((2, 7), jnp.float32).at[1].set(0.5 * limits.pos_max)
+    ref = jax.jit(lambda p: reference_episode(limits, np.float32(1 / freq), 100, p))(pos0)
+    # Paper's optimal column at 20 Hz: 0.919; the cruise rule measured 0.914 here.
+    assert float(ref.avg_velocity[0]) >= 0.91
+    assert float(ref.avg_velocity.max()) <= 1.0
+    assert float(ref.worst_violation.max()) <= 1e-4
+    # Beats pushing the action to +1 towards the limit (bang-bang on the action).
+    dt = np.float32(1 / freq)
+    tr = js.rollout(limits, dt, pos0[:1], pos0[:1] * 0, pos0[:1] * 0,
+                    jnp.ones((50, 1, 7), jnp.float32))
+    bang = float(jnp.mean(jnp.abs(tr.vel[1:]) / limits.vel_max))
+    ref50 = float(jnp.mean(jnp.abs(ref.vel[:50, 0]) / limits.vel_max))
+    assert ref50 > bang
+
+
+def test_convergence_and_first_reaching():
+    from train.evaluate import convergence, first_reaching
+
+    rows = [{"step": s, "wall_s": s / 10, "eval/episode_reward": r, "eval/avg_velocity": r / 100}
+            for s, r in ((0, 10.0), (100, 50.0), (200, 87.0), (300, 88.5), (400, 90.0))]
+    conv = convergence(rows)
+    assert conv["step"] == 300  # gain 78.5 >= 0.98 * 80 = 78.4; 77 at step 200 is not
+    assert first_reaching(rows, 0.87)["step"] == 200
+    assert first_reaching(rows, 0.95) is None
+    assert convergence(rows[:1]) is None
+    flat = [dict(r, **{"eval/episode_reward": 5.0}) for r in rows]
+    assert convergence(flat) is None
+
+
+def test_device_put_replicated_shim():
+    from train.compat import device_put_replicated, install_device_put_replicated
+
+    tree = {"a": np.arange(3.0), "b": np.float32(2.0)}
+    out = device_put_replicated(tree, jax.local_devices()[:1])
+    assert out["a"].shape == (1, 3) and out["b"].shape == (1,)
+    np.testing.assert_array_equal(np.asarray(out["a"][0]), tree["a"])
+    with pytest.raises(ValueError, match="devices"):
+        device_put_replicated(tree, [])
+    had = hasattr(jax, "device_put_replicated")
+    try:
+        assert install_device_put_replicated() is (not had)
+        assert jax.device_put_replicated is not None
+        assert install_device_put_replicated() is False  # never replaces
+    finally:
+        if not had:
+            del jax.device_put_replicated
+
+
+def test_config_validation_names_the_field():
+    from train.presets import PRESETS, discounting
+    from train.runner import RunConfig
+
+    with pytest.raises(ValueError, match="freq"):
+        RunConfig.create("velocity_max", -1.0, "safe")
+    with pytest.raises(ValueError, match="preset"):
+        RunConfig.create("velocity_max", 20.0, "safe", preset="nope")
+    with pytest.raises(ValueError, match="num_envs"):
+        RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"num_envs": 3})
+    with pytest.raises(ValueError, match="unknown field"):
+        RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"lr": 1.0})
+    p = PRESETS["paper"]
+    # Same horizon in seconds: gamma_240 ** 12 == gamma_20.
+    assert discounting(p, 240.0) ** 12 == pytest.approx(discounting(p, 20.0), rel=1e-12)
