@@ -99,8 +99,9 @@ def kernel_throughput(n: int) -> float:
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     sys.path.insert(0, str(HERE))
-    import jaxsafe as js
     from throughput import reachable_states
+
+    import jaxsafe as js
 
     freq, batch = 20.0, KERNEL_PER_DEVICE * n
     dt = np.float32(1.0 / freq)
@@ -196,7 +197,8 @@ def main(argv=None) -> int:
         lines.append(f"| {r['devices']} | {_fmt(r['sps_steady'], '.3e')} | "
                      f"{_fmt(r['efficiency'], '.2f')} | {r['wall_s']:.0f} | {reach} | "
                      f"{_fmt(r['final_avg_velocity'], '.3f')} | "
-                     f"{r['kernel_joint_evals_per_s']:.3e} | {_fmt(r['kernel_efficiency'], '.2f')} |")
+                     f"{r['kernel_joint_evals_per_s']:.3e} | "
+                     f"{_fmt(r['kernel_efficiency'], '.2f')} |")
     if info["platform"] == "cpu":
         lines += ["", "CPU: forced host devices share the same cores; this checks the "
                   "multi-device code path, it does not measure scaling."]

@@ -60,9 +60,11 @@ def _complete(out: pathlib.Path) -> list[pathlib.Path]:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> dict:
     """Train on 2 devices, SIGKILL after the first checkpoint, resume to the end."""
-    out = tmp_path_factory.mktemp("train") / "run"
-    proc = subprocess.Popen(_train_cmd(out), cwd=ROOT, env=_env(2), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    cwd = tmp_path_factory.mktemp("train")
+    out = cwd / "run"
+    # A relative --out (orbax itself only takes absolute paths).
+    proc = subprocess.Popen(_train_cmd(pathlib.Path("run")), cwd=cwd, env=_env(2),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.time() + RUN_TIMEOUT_S
     while not _complete(out) and proc.poll() is None and time.time() < deadline:
         time.sleep(POLL_S)
@@ -74,8 +76,8 @@ def run(tmp_path_factory) -> dict:
     assert killed_at, f"no checkpoint before the timeout:\n{log1[-3000:]}"
     assert not (out / "final").exists()
     # Resume with only --out: task, frequency, mode and preset come from config.json.
-    resumed = subprocess.run([sys.executable, "-m", "train", "--out", str(out), "--resume",
-                              "--no-progress"], cwd=ROOT, env=_env(2), capture_output=True,
+    resumed = subprocess.run([sys.executable, "-m", "train", "--out", "run", "--resume",
+                              "--no-progress"], cwd=cwd, env=_env(2), capture_output=True,
                              text=True, timeout=RUN_TIMEOUT_S)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     return {"out": out, "killed_at": killed_at, "stdout": resumed.stdout}

@@ -59,7 +59,7 @@ def save(root: str | pathlib.Path, step: int, params: Any, network_config: Any,
 
     if int(step) < 0:
         raise ValueError(f"step must be >= 0, got {step!r}")
-    root = pathlib.Path(root)
+    root = pathlib.Path(root).resolve()  # orbax refuses relative paths
     ppo_checkpoint.save(root, int(step), params, network_config)
     folder = root / f"{int(step):0{_STEP_DIGITS}d}"
     files = {p.relative_to(folder).as_posix(): _sha256(p) for p in _files(folder)}

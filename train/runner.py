@@ -31,7 +31,8 @@ import numpy as np
 from train import checkpoints
 from train.presets import Preset, get_preset, network_kwargs, ppo_kwargs
 
-__all__ = ["RunConfig", "TrainResult", "train", "make_env", "keep_metric_keys", "default_out", "load_run_config"]
+__all__ = ["RunConfig", "TrainResult", "train", "make_env", "keep_metric_keys", "default_out",
+           "load_run_config"]
 
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -251,7 +252,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
 
     from train.compat import install_device_put_replicated
 
-    out = pathlib.Path(out)
+    out = pathlib.Path(out).resolve()
     ckpt_root = out / "checkpoints"
     start_step, restore = 0, None
     if resume:

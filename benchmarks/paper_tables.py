@@ -1,0 +1,163 @@
+"""Our Tables I-III beside the paper's: ``python benchmarks/paper_tables.py [RUN ...]``.
+
+Reads ``evaluation.json`` (written by ``python -m train.evaluate RUN``) and
+``summary.json`` of every run folder given (default: every run under
+``--runs-dir runs``); with ``--evaluate`` it first evaluates runs that have
+none (``--episodes``, 1000 by default). Writes
+``benchmarks/results/paper_tables.md`` (and ``.json``): one row per run, our
+numbers next to the paper's (Kiemel & Kroeger, ICRA 2021, Tables I-III, as
+listed in ``../shared/FACTS.md``), with the card and the training wall-clock
+(compilation included) of each run, and the machine this script ran on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+HERE = pathlib.Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / "results"
+
+# Paper Table I: (freq, action_mode) -> (avg velocity, violation rate).
+PAPER_TABLE1 = {
+    (240.0, "safe"): (0.91, 0.0), (240.0, "penalty_soft"): (0.51, 0.080),
+    (240.0, "penalty_hard"): (0.71, 0.527),
+    (20.0, "safe"): (0.88, 0.0), (20.0, "penalty_soft"): (0.44, 0.012),
+    (20.0, "penalty_hard"): (0.58, 0.415),
+}
+# Paper Table II: freq -> (random, trained, optimal avg velocity, trajectories to converge).
+PAPER_TABLE2 = {
+    240.0: (0.212, 0.912, 0.921, 48_900), 120.0: (0.268, 0.908, 0.920, 62_650),
+    20.0: (0.431, 0.880, 0.919, 107_250), 10.0: (0.487, 0.865, 0.913, 128_250),
+}
+# Paper Table III success rates: (variant, freq) -> success ("no adaptations": freq None).
+PAPER_TABLE3 = {
+    ("in_place", 240.0): 0.005, ("in_place", 120.0): 0.811, ("in_place", 20.0): 0.994,
+    ("in_place", 2.5): 0.0, ("in_place", None): 0.006,
+    ("on_plate", 240.0): 0.335, ("on_plate", 120.0): 0.858, ("on_plate", 20.0): 0.985,
+    ("on_plate", 2.5): 0.948, ("on_plate", None): 0.047,
+}
+
+
+def _discover(runs_dir: pathlib.Path) -> list[pathlib.Path]:
+    return sorted(p for p in runs_dir.iterdir() if (p / "config.json").is_file()) \
+        if runs_dir.is_dir() else []
+
+
+def _load(run: pathlib.Path, evaluate: bool, episodes: int) -> dict | None:
+    path = run / "evaluation.json"
+    if not path.is_file():
+        if not evaluate:
+            print(f"skip {run}: no evaluation.json (pass --evaluate)", file=sys.stderr)
+            return None
+        from train.evaluate import evaluate as run_evaluation
+
+        run_evaluation(run, episodes)
+    return json.loads(path.read_text())
+
+
+def _variant(ev: dict) -> str | None:
+    task = ev["task"]
+    if not task.startswith("ball_on_plate"):
+        return None
+    return ev["env"].get("variant") or task.removeprefix("ball_on_plate_") or "in_place"
+
+
+def _f(x, spec=".3f"):
+    return "-" if x is None else format(x, spec)
+
+
+def _p(x):
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def _card(ev: dict) -> str:
+    d = ev.get("train_devices") or {}
+    return f"{d.get('count', '?')} x {d.get('kind', '?')}"
+
+
+def _wall(ev: dict) -> str:
+    return _f(ev.get("train_wall_s"), ".0f")
+
+
+def tables(evals: list[dict]) -> str:
+    """The markdown of Tables I-III for the evaluations given."""
+    t1 = ["## Table I: velocity maximization (1000 episodes)", "",
+          "| run | freq | mode | avg velocity (ours / paper) | violations (ours / paper) "
+          "| max pos | max vel | card | train wall-clock (s) |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    t2 = ["## Table II: average velocity, random / trained / optimal, and convergence", "",
+          "| run | freq | random (ours / paper) | trained (ours / paper) "
+          "| optimal (ours, computed / paper) | trajectories to converge (ours / paper) "
+          "| card | train wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
+    t3 = ["## Table III: ball on plate", "",
+          "| run | variant | freq | success (ours / paper) | balancing error | tracking error "
+          "| card | train wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
+    for ev in evals:
+        freq, mode = float(ev["env"]["freq"]), ev["env"].get("action_mode", "safe")
+        tr = ev["trained"]
+        name = pathlib.Path(ev["run"]).name
+        variant = _variant(ev)
+        if variant is None:
+            paper = PAPER_TABLE1.get((freq, mode), (None, None))
+            t1.append(f"| {name} | {freq:g} | {mode} | {_f(tr['avg_velocity'])} / "
+                      f"{_f(paper[0], '.2f')} | {_p(tr['violation_rate'])} / {_p(paper[1])} | "
+                      f"{_f(tr['max_pos_max'])} | {_f(tr['max_vel_max'])} | {_card(ev)} | "
+                      f"{_wall(ev)} |")
+            if mode == "safe":
+                p2 = PAPER_TABLE2.get(freq, (None,) * 4)
+                conv = ev.get("convergence") or {}
+                rnd = (ev.get("random") or {}).get("avg_velocity")
+                opt = (ev.get("optimal") or {}).get("avg_velocity")
+                t2.append(f"| {name} | {freq:g} | {_f(rnd)} / {_f(p2[0])} | "
+                          f"{_f(tr['avg_velocity'])} / {_f(p2[1])} | {_f(opt)} / {_f(p2[2])} | "
+                          f"{_f(conv.get('trajectories'), '.0f')} / {_f(p2[3], ',')} | "
+                          f"{_card(ev)} | {_wall(ev)} |")
+        else:
+            paper = PAPER_TABLE3.get((variant, freq))
+            t3.append(f"| {name} | {variant} | {freq:g} | {_p(tr.get('success_rate'))} / "
+                      f"{_p(paper)} | {_p(tr.get('balancing_error_rate'))} | "
+                      f"{_p(tr.get('tracking_error_rate'))} | {_card(ev)} | {_wall(ev)} |")
+    out = []
+    for table in (t1, t2, t3):
+        if len(table) > 4:
+            out += table + [""]
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="*", help="run folders (default: all under --runs-dir)")
+    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--evaluate", action="store_true", help="evaluate runs that have none")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--out", default=str(RESULTS / "paper_tables.md"))
+    args = p.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    sys.path.insert(0, str(HERE))
+    from throughput import machine
+
+    runs = [pathlib.Path(r) for r in args.runs] or _discover(pathlib.Path(args.runs_dir))
+    evals = [ev for ev in (_load(r, args.evaluate, args.episodes) for r in runs) if ev]
+    if not evals:
+        print("no evaluated runs", file=sys.stderr)
+        return 1
+    text = ("# Paper tables: ours beside Kiemel & Kroeger (ICRA 2021)\n\n"
+            f"Tables written on: {machine()}. Each row names the card its run trained on and "
+            "its training wall-clock (compilation included). Avg velocity: mean over joints "
+            "and decision steps of |v| / v_max over 5 s episodes; violations: fraction of "
+            "episodes with at least one continuous-time violation.\n\n" + tables(evals))
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    out.with_suffix(".json").write_text(json.dumps(evals, indent=1, sort_keys=True))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
