@@ -5,8 +5,9 @@ and the action mode, which come from the command line. Two presets:
 
 * ``smoke``: the README's main job. CPU, kinematic backend, small networks,
   about 3 minutes on a 2-core machine; it must visibly learn (the average
-  normalized velocity of velocity maximization at 20 Hz rises from about 0.4,
-  random, well above it), not reach the paper's numbers.
+  normalized velocity of velocity maximization at 20 Hz rises from 0.29, the
+  initial deterministic policy, and 0.43, random actions, to about 0.8), not
+  reach the paper's numbers.
 * ``paper``: the settings behind the reported results, for one GPU (H100
   class). Thousands of parallel environments; a wall-clock budget
   (``max_seconds``) stops training at the first evaluation past it, so that a
@@ -93,17 +94,20 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
+    # Chosen on the 2-core CPU (velocity_max, 20 Hz, safe; brax PPO 1.2M steps):
+    # 8 minibatches x 8 passes and lr 3e-3 reached 0.83 average velocity from
+    # 0.29; lr 1e-3 0.80; 4 x 4 passes at 400k steps 0.55-0.62.
     "smoke": Preset(
-        description="CPU, kinematic backend, a few minutes on 2 cores; must visibly learn",
+        description="CPU, kinematic backend, about 3 minutes on 2 cores; must visibly learn",
         backend="kinematic",
-        trajectories=4_000,
+        trajectories=12_000,
         max_seconds=None,
         num_envs=512,
-        batch_size=512,
-        num_minibatches=4,
+        batch_size=256,
+        num_minibatches=8,
         unroll_length=10,
-        num_updates_per_batch=4,
-        learning_rate=1e-3,
+        num_updates_per_batch=8,
+        learning_rate=3e-3,
         entropy_cost=1e-3,
         reward_scaling=1.0,
         max_grad_norm=1.0,
@@ -111,11 +115,15 @@ PRESETS: dict[str, Preset] = {
         clipping_epsilon=0.2,
         gae_lambda=0.95,
         horizon_seconds=1.0,
-        num_evals=5,
+        num_evals=7,
         num_eval_envs=64,
         policy_hidden=(32, 32),
         value_hidden=(64, 64),
     ),
+    # The smoke settings scaled to one GPU: 8x the environments, 4x the
+    # minibatch, twice the minibatches (163 840 steps per update, 128 SGD steps),
+    # wider networks; stopped by the wall-clock budget at the first evaluation
+    # after 240 s so that the run, compilation included, ends within ~5 minutes.
     "paper": Preset(
         description="one GPU (H100 class), the settings behind the reported results",
         backend="kinematic",
@@ -124,9 +132,9 @@ PRESETS: dict[str, Preset] = {
         num_envs=4096,
         batch_size=1024,
         num_minibatches=16,
-        unroll_length=20,
-        num_updates_per_batch=4,
-        learning_rate=1e-3,
+        unroll_length=10,
+        num_updates_per_batch=8,
+        learning_rate=3e-3,
         entropy_cost=1e-3,
         reward_scaling=1.0,
         max_grad_norm=1.0,
