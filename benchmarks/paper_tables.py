@@ -76,7 +76,7 @@ def _p(x):
 
 def _card(ev: dict) -> str:
     d = ev.get("train_devices") or {}
-    return f"{d.get('count', '?')} x {d.get('kind', '?')}"
+    return f"{d.get('count', '?')} x {d.get('kind', '?')}, preset {ev.get('preset', '?')}"
 
 
 def _wall(ev: dict) -> str:
@@ -85,7 +85,7 @@ def _wall(ev: dict) -> str:
 
 def tables(evals: list[dict]) -> str:
     """The markdown of Tables I-III for the evaluations given."""
-    t1 = ["## Table I: velocity maximization (1000 episodes)", "",
+    t1 = ["## Table I: velocity maximization", "",
           "| run | freq | mode | avg velocity (ours / paper) | violations (ours / paper) "
           "| max pos | max vel | card | train wall-clock (s) |",
           "|---|---|---|---|---|---|---|---|---|"]
@@ -99,7 +99,7 @@ def tables(evals: list[dict]) -> str:
     for ev in evals:
         freq, mode = float(ev["env"]["freq"]), ev["env"].get("action_mode", "safe")
         tr = ev["trained"]
-        name = pathlib.Path(ev["run"]).name
+        name = f"{pathlib.Path(ev['run']).name} ({tr['episodes']} episodes)"
         variant = _variant(ev)
         if variant is None:
             paper = PAPER_TABLE1.get((freq, mode), (None, None))
