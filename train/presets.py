@@ -36,7 +36,8 @@ class Preset:
 
     Fields, brax ``ppo.train`` names where they map one to one:
 
-    ``backend``: environment backend (``"kinematic"`` or ``"mjx"``).
+    ``backend``: environment backend (``"kinematic"`` or ``"mjx"``), ``None`` for
+    the environment's default (velocity_max: kinematic; ball_on_plate: mjx).
     ``trajectories``: training budget in episodes; ``num_timesteps`` is
     ``trajectories * episode_length``. ``max_seconds``: wall-clock budget (s)
     checked at each evaluation, ``None`` for none. ``num_envs``: parallel
@@ -52,7 +53,7 @@ class Preset:
     """
 
     description: str
-    backend: str
+    backend: str | None
     trajectories: int
     max_seconds: float | None
     num_envs: int
@@ -126,7 +127,7 @@ PRESETS: dict[str, Preset] = {
     # after 240 s so that the run, compilation included, ends within ~5 minutes.
     "paper": Preset(
         description="one GPU (H100 class), the settings behind the reported results",
-        backend="kinematic",
+        backend=None,
         trajectories=200_000,
         max_seconds=240.0,
         num_envs=4096,

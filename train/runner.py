@@ -66,7 +66,7 @@ class RunConfig:
         chosen = base.replace(**(preset_overrides or {}))
         _check_preset(chosen)
         env = {"freq": float(freq), "action_mode": action_mode}
-        if _env_has_field(task, "backend"):  # ball_on_plate always simulates
+        if chosen.backend is not None and _env_has_field(task, "backend"):
             env["backend"] = chosen.backend
         env.update(env_overrides or {})
         return cls(task=task, preset_name=preset, preset=chosen, env=env)
