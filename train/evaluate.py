@@ -307,7 +307,7 @@ def markdown(r: dict[str, Any]) -> str:
              f"{_num(t['max_pos_mean'])} / {_num(t['max_pos_max'])} | "
              f"{_num(t['max_vel_mean'])} / {_num(t['max_vel_max'])} | "
              f"{_num(t.get('ct_violation_max'), '.2e')} |", ""]
-    if "random" in r:
+    if "random" in r and r["task"] == "velocity_max":
         conv = r.get("convergence") or {}
         opt = r.get("optimal", {})
         lines += ["## Table II", "",
