@@ -276,3 +276,20 @@ def test_config_validation_names_the_field():
     p = PRESETS["paper"]
     # Same horizon in seconds: gamma_240 ** 12 == gamma_20.
     assert discounting(p, 240.0) ** 12 == pytest.approx(discounting(p, 20.0), rel=1e-12)
+
+
+# The smoke preset must visibly learn (it is the README's main job): measured on
+# the 2-core CPU, the deterministic policy's average velocity rose from 0.29 to
+# 0.76-0.83 in 1.2M steps; the initial policy is at 0.29 and random actions 0.41.
+SMOKE_MIN_GAIN = 0.3
+
+
+@pytest.mark.slow
+def test_smoke_preset_learns(tmp_path):
+    out = tmp_path / "smoke"
+    proc = subprocess.run([sys.executable, "-m", "train", "--preset", "smoke", "--out",
+                           str(out), "--no-progress"], cwd=ROOT, env=_env(1),
+                          capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["eval/avg_velocity"] >= rows[0]["eval/avg_velocity"] + SMOKE_MIN_GAIN
