@@ -115,19 +115,29 @@ def test_run_folder_after_kill_and_resume(run):
 
 
 def test_resumed_parameters_continue_from_the_checkpoint(run):
-    """The resumed segment starts from the checkpoint's parameters, not a fresh init."""
-    from train import checkpoints
+    """The resumed segment starts from the checkpoint's parameters, not a fresh init:
+    its first evaluation equals an independent evaluation of the checkpoint."""
+    from train.evaluate import episode_metrics, load_policy
+    from train.runner import load_run_config, make_env
 
     out = run["out"]
-    params_ckpt, _ = checkpoints.load(out / "checkpoints" / run["killed_at"][-1])
+    step = int(run["killed_at"][-1])
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    first_eval = [r for r in rows if r["step"] == int(run["killed_at"][-1])]
-    assert first_eval, "the resumed run logs its restored start"
-    # The deterministic evaluation of fresh parameters gives an average velocity
-    # of ~0 (tanh of ~0 means); a restored policy is as good as it was.
-    fresh = rows[0]["eval/avg_velocity"]
-    assert first_eval[-1]["eval/avg_velocity"] != pytest.approx(fresh, abs=1e-6)
-    assert params_ckpt[1]  # policy parameters present
+    resumed_start = [r for r in rows if r["step"] == step and r["segment"] == 1]
+    assert resumed_start, "the resumed run logs the evaluation of its restored start"
+    config = load_run_config(out)
+    env = make_env(config)
+    policy, manifest = load_policy(out / "checkpoints" / run["killed_at"][-1], config,
+                                   env.observation_size, env.action_size)
+    assert manifest["step"] == step
+    # Resets at rest at zero and a deterministic policy: every episode is the same.
+    # The batch must be brax's (num_eval_envs): rounding differs with the batch
+    # layout, and the closed loop amplifies it (measured here: 0.3242 with 1
+    # episode, 0.3272 with 8, 0.3217 with 64, for the same parameters).
+    batch = config.preset.num_eval_envs
+    mine = float(episode_metrics(env, policy, batch)["velocity"].mean())
+    assert resumed_start[0]["eval/avg_velocity"] == pytest.approx(mine, rel=1e-5)
+    assert mine != pytest.approx(rows[0]["eval/avg_velocity"], abs=1e-3)  # not the init
 
 
 def _tree_digest(folder: pathlib.Path) -> str:
