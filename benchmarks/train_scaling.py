@@ -45,12 +45,10 @@ TARGET_VELOCITY = 0.90  # the issue's threshold for "time to average velocity"
 
 def _force_host_devices(n: int) -> None:
     """On a CPU-only host, expose ``n`` host devices (must run before jax is imported)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "--xla_cpu_use_fusion_emitters" not in flags:
-        flags += " --xla_cpu_use_fusion_emitters=false"
-    if "xla_force_host_platform_device_count" not in flags:
-        flags += f" --xla_force_host_platform_device_count={n}"
-    os.environ["XLA_FLAGS"] = flags.strip()
+    sys.path.insert(0, str(ROOT))
+    from train.xla_flags import add_cpu_fusion_flag
+
+    add_cpu_fusion_flag(f"--xla_force_host_platform_device_count={n}")
 
 
 def worker(args) -> int:

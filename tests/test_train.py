@@ -303,3 +303,18 @@ def test_smoke_preset_learns(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["eval/avg_velocity"] >= rows[0]["eval/avg_velocity"] + SMOKE_MIN_GAIN
+
+
+def test_cpu_fusion_flag_only_where_xla_knows_it(monkeypatch):
+    from train import xla_flags
+
+    for version, expected in (((0, 10), True), ((0, 6), False), ((0, 11), False),
+                              (None, False)):
+        monkeypatch.setattr(xla_flags, "_jaxlib_version", lambda v=version: v)
+        monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+        flags = xla_flags.add_cpu_fusion_flag("--xla_force_host_platform_device_count=4")
+        assert (xla_flags.FLAG in flags) is expected
+        assert flags.count("xla_force_host_platform_device_count") == 1  # not repeated
+    monkeypatch.setattr(xla_flags, "_jaxlib_version", lambda: (0, 10))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert xla_flags.add_cpu_fusion_flag() == "--xla_cpu_use_fusion_emitters=true"

@@ -4,6 +4,7 @@
 ``--resume`` continues the run in ``--out`` from its last complete checkpoint
 (task, frequency, mode and preset default to the saved ones and must match
 them if given). Uses every local device (brax PPO's multi-device path).
+On jax 0.7-0.10 it adds XLA's CPU fusion flag first (:mod:`train.xla_flags`).
 """
 
 from __future__ import annotations
@@ -13,8 +14,12 @@ import json
 import pathlib
 import sys
 
-from train.checkpoints import CheckpointError
-from train.presets import PRESETS
+from train.xla_flags import add_cpu_fusion_flag
+
+add_cpu_fusion_flag()  # before anything imports jax
+
+from train.checkpoints import CheckpointError  # noqa: E402
+from train.presets import PRESETS  # noqa: E402
 
 
 def parse(argv=None) -> argparse.Namespace:

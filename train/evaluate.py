@@ -34,13 +34,18 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+if __name__ == "__main__":  # the command line only: before jax is imported
+    from train.xla_flags import add_cpu_fusion_flag
 
-from train import checkpoints
-from train.presets import network_kwargs
-from train.runner import METRICS, SUMMARY, RunConfig, load_run_config, make_env
+    add_cpu_fusion_flag()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from train import checkpoints  # noqa: E402
+from train.presets import network_kwargs  # noqa: E402
+from train.runner import METRICS, SUMMARY, RunConfig, load_run_config, make_env  # noqa: E402
 
 __all__ = ["load_policy", "episode_metrics", "convergence", "evaluate",
            "first_reaching", "optimal_reference", "TABLE3_METRICS", "CONVERGENCE_FRACTION"]

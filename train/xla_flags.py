@@ -1,0 +1,42 @@
+"""The CPU fusion flag, set only where the installed XLA knows it (import before jax).
+
+On jax 0.7 to 0.10, XLA's CPU fusion emitters make this project's
+elementwise-heavy programs (the safe range, MJX steps) many times slower
+(``../shared/FACTS.md``: MJX 160 against 15 000 steps/s), and
+``--xla_cpu_use_fusion_emitters=false`` restores the speed. jax 0.11 removed
+the flag and aborts on it ("Unknown flag in XLA_FLAGS"), so it is added only
+for jaxlib versions in :data:`FLAG_VERSIONS`, and only if ``XLA_FLAGS`` does not
+mention it already. Nothing here imports jax.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import os
+
+__all__ = ["add_cpu_fusion_flag", "FLAG", "FLAG_VERSIONS"]
+
+FLAG = "--xla_cpu_use_fusion_emitters=false"
+# (major, minor) of the jaxlib releases whose XLA has the flag and needs it.
+FLAG_VERSIONS = ((0, 7), (0, 11))  # from 0.7 inclusive to 0.11 exclusive
+
+
+def _jaxlib_version() -> tuple[int, int] | None:
+    try:
+        parts = importlib.metadata.version("jaxlib").split(".")
+        return int(parts[0]), int(parts[1])
+    except (importlib.metadata.PackageNotFoundError, ValueError, IndexError):
+        return None
+
+
+def add_cpu_fusion_flag(extra: str = "") -> str:
+    """Append :data:`FLAG` (where it applies) and ``extra`` to ``XLA_FLAGS``; return it."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    version = _jaxlib_version()
+    lo, hi = FLAG_VERSIONS
+    if "xla_cpu_use_fusion_emitters" not in flags and version is not None and lo <= version < hi:
+        flags = f"{flags} {FLAG}"
+    if extra and extra.split("=")[0] not in flags:
+        flags = f"{flags} {extra}"
+    os.environ["XLA_FLAGS"] = flags.strip()
+    return os.environ["XLA_FLAGS"]
