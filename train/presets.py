@@ -123,12 +123,15 @@ PRESETS: dict[str, Preset] = {
     ),
     # The smoke settings scaled to one GPU: 8x the environments, 4x the
     # minibatch, twice the minibatches (163 840 steps per update, 128 SGD steps),
-    # wider networks; stopped by the wall-clock budget at the first evaluation
-    # after 240 s so that the run, compilation included, ends within ~5 minutes.
+    # wider networks. The budget is the wall clock: training stops at the first
+    # evaluation after 240 s (compilation included), so that a run ends within
+    # ~5 minutes whatever the card's speed; 1M trajectories (1e8 steps at 20 Hz)
+    # is only an upper bound. 41 evaluations: one every 1/40 of that bound, for
+    # the stop's granularity and the convergence point's resolution.
     "paper": Preset(
         description="one GPU (H100 class), the settings behind the reported results",
         backend=None,
-        trajectories=200_000,
+        trajectories=1_000_000,
         max_seconds=240.0,
         num_envs=4096,
         batch_size=1024,
@@ -143,7 +146,7 @@ PRESETS: dict[str, Preset] = {
         clipping_epsilon=0.2,
         gae_lambda=0.95,
         horizon_seconds=1.0,
-        num_evals=21,
+        num_evals=41,
         num_eval_envs=256,
         policy_hidden=(64, 64),
         value_hidden=(128, 128),
