@@ -115,19 +115,29 @@ def test_run_folder_after_kill_and_resume(run):
 
 
 def test_resumed_parameters_continue_from_the_checkpoint(run):
-    """The resumed segment starts from the checkpoint's parameters, not a fresh init."""
-    from train import checkpoints
+    """The resumed segment starts from the checkpoint's parameters, not a fresh init:
+    its first evaluation equals an independent evaluation of the checkpoint."""
+    from train.evaluate import episode_metrics, load_policy
+    from train.runner import load_run_config, make_env
 
     out = run["out"]
-    params_ckpt, _ = checkpoints.load(out / "checkpoints" / run["killed_at"][-1])
+    step = int(run["killed_at"][-1])
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    first_eval = [r for r in rows if r["step"] == int(run["killed_at"][-1])]
-    assert first_eval, "the resumed run logs its restored start"
-    # The deterministic evaluation of fresh parameters gives an average velocity
-    # of ~0 (tanh of ~0 means); a restored policy is as good as it was.
-    fresh = rows[0]["eval/avg_velocity"]
-    assert first_eval[-1]["eval/avg_velocity"] != pytest.approx(fresh, abs=1e-6)
-    assert params_ckpt[1]  # policy parameters present
+    resumed_start = [r for r in rows if r["step"] == step and r["segment"] == 1]
+    assert resumed_start, "the resumed run logs the evaluation of its restored start"
+    config = load_run_config(out)
+    env = make_env(config)
+    policy, manifest = load_policy(out / "checkpoints" / run["killed_at"][-1], config,
+                                   env.observation_size, env.action_size)
+    assert manifest["step"] == step
+    # Resets at rest at zero and a deterministic policy: every episode is the same.
+    # The batch must be brax's (num_eval_envs): rounding differs with the batch
+    # layout, and the closed loop amplifies it (measured here: 0.3242 with 1
+    # episode, 0.3272 with 8, 0.3217 with 64, for the same parameters).
+    batch = config.preset.num_eval_envs
+    mine = float(episode_metrics(env, policy, batch)["velocity"].mean())
+    assert resumed_start[0]["eval/avg_velocity"] == pytest.approx(mine, rel=1e-5)
+    assert mine != pytest.approx(rows[0]["eval/avg_velocity"], abs=1e-3)  # not the init
 
 
 def _tree_digest(folder: pathlib.Path) -> str:
@@ -276,3 +286,35 @@ def test_config_validation_names_the_field():
     p = PRESETS["paper"]
     # Same horizon in seconds: gamma_240 ** 12 == gamma_20.
     assert discounting(p, 240.0) ** 12 == pytest.approx(discounting(p, 20.0), rel=1e-12)
+
+
+# The smoke preset must visibly learn (it is the README's main job): measured on
+# the 2-core CPU, the deterministic policy's average velocity rose from 0.29 to
+# 0.76-0.83 in 1.2M steps; the initial policy is at 0.29 and random actions 0.41.
+SMOKE_MIN_GAIN = 0.3
+
+
+@pytest.mark.slow
+def test_smoke_preset_learns(tmp_path):
+    out = tmp_path / "smoke"
+    proc = subprocess.run([sys.executable, "-m", "train", "--preset", "smoke", "--out",
+                           str(out), "--no-progress"], cwd=ROOT, env=_env(1),
+                          capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["eval/avg_velocity"] >= rows[0]["eval/avg_velocity"] + SMOKE_MIN_GAIN
+
+
+def test_cpu_fusion_flag_only_where_xla_knows_it(monkeypatch):
+    from train import xla_flags
+
+    for version, expected in (((0, 10), True), ((0, 6), False), ((0, 11), False),
+                              (None, False)):
+        monkeypatch.setattr(xla_flags, "_jaxlib_version", lambda v=version: v)
+        monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+        flags = xla_flags.add_cpu_fusion_flag("--xla_force_host_platform_device_count=4")
+        assert (xla_flags.FLAG in flags) is expected
+        assert flags.count("xla_force_host_platform_device_count") == 1  # not repeated
+    monkeypatch.setattr(xla_flags, "_jaxlib_version", lambda: (0, 10))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert xla_flags.add_cpu_fusion_flag() == "--xla_cpu_use_fusion_emitters=true"
