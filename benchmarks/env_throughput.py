@@ -27,7 +27,9 @@ import pathlib
 import sys
 import time
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from jaxsafe.xla_flags import add_cpu_fusion_flag  # noqa: E402
+
+add_cpu_fusion_flag()
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))

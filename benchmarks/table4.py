@@ -36,7 +36,9 @@ import pathlib
 import sys
 import time
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from jaxsafe.xla_flags import add_cpu_fusion_flag  # noqa: E402
+
+add_cpu_fusion_flag()
 # One decision step is a 1 x 256 matrix-vector product: BLAS threads only add overhead.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")

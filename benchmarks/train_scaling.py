@@ -46,7 +46,7 @@ TARGET_VELOCITY = 0.90  # the issue's threshold for "time to average velocity"
 def _force_host_devices(n: int) -> None:
     """On a CPU-only host, expose ``n`` host devices (must run before jax is imported)."""
     sys.path.insert(0, str(ROOT))
-    from train.xla_flags import add_cpu_fusion_flag
+    from jaxsafe.xla_flags import add_cpu_fusion_flag
 
     add_cpu_fusion_flag(f"--xla_force_host_platform_device_count={n}")
 

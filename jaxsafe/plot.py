@@ -11,14 +11,15 @@ limit over all joints (0 means none).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import numpy as np
 
 # On CPU, jax >= 0.7 is much faster here without the fusion emitters
-# (../shared/FACTS.md); set before jax is imported.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+# (../shared/FACTS.md); set before jax runs (where XLA knows the flag).
+from jaxsafe.xla_flags import add_cpu_fusion_flag  # noqa: E402
+
+add_cpu_fusion_flag()
 
 import jax  # noqa: E402
 

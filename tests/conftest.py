@@ -2,12 +2,13 @@
 
 ``--xla_cpu_use_fusion_emitters=false``: on this project's CPUs, jax >= 0.7
 runs elementwise-heavy programs far slower with the fusion emitters
-(../shared/FACTS.md); it must be set before jax is imported.
+(../shared/FACTS.md); it must be set before jax runs, and only where XLA
+knows it (:mod:`jaxsafe.xla_flags`).
 """
 
-import os
+from jaxsafe.xla_flags import add_cpu_fusion_flag
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+add_cpu_fusion_flag()
 
 import jax  # noqa: E402
 

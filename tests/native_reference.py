@@ -15,7 +15,9 @@ from __future__ import annotations
 import os
 import sys
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+from jaxsafe.xla_flags import add_cpu_fusion_flag  # noqa: E402
+
+add_cpu_fusion_flag()
 
 import jax  # noqa: E402
 

@@ -306,7 +306,7 @@ def test_smoke_preset_learns(tmp_path):
 
 
 def test_cpu_fusion_flag_only_where_xla_knows_it(monkeypatch):
-    from train import xla_flags
+    from jaxsafe import xla_flags
 
     for version, expected in (((0, 10), True), ((0, 6), False), ((0, 11), False),
                               (None, False)):

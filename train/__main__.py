@@ -4,7 +4,7 @@
 ``--resume`` continues the run in ``--out`` from its last complete checkpoint
 (task, frequency, mode and preset default to the saved ones and must match
 them if given). Uses every local device (brax PPO's multi-device path).
-On jax 0.7-0.10 it adds XLA's CPU fusion flag first (:mod:`train.xla_flags`).
+On jax 0.7-0.10 it adds XLA's CPU fusion flag first (:mod:`jaxsafe.xla_flags`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import json
 import pathlib
 import sys
 
-from train.xla_flags import add_cpu_fusion_flag
+from jaxsafe.xla_flags import add_cpu_fusion_flag
 
 add_cpu_fusion_flag()  # before anything imports jax
 

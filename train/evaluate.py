@@ -35,7 +35,7 @@ from collections.abc import Callable
 from typing import Any
 
 if __name__ == "__main__":  # the command line only: before jax is imported
-    from train.xla_flags import add_cpu_fusion_flag
+    from jaxsafe.xla_flags import add_cpu_fusion_flag
 
     add_cpu_fusion_flag()
 

@@ -1,4 +1,4 @@
-"""The CPU fusion flag, set only where the installed XLA knows it (import before jax).
+"""The CPU fusion flag, set only where the installed XLA knows it (call before jax runs).
 
 On jax 0.7 to 0.10, XLA's CPU fusion emitters make this project's
 elementwise-heavy programs (the safe range, MJX steps) many times slower
@@ -6,7 +6,9 @@ elementwise-heavy programs (the safe range, MJX steps) many times slower
 ``--xla_cpu_use_fusion_emitters=false`` restores the speed. jax 0.11 removed
 the flag and aborts on it ("Unknown flag in XLA_FLAGS"), so it is added only
 for jaxlib versions in :data:`FLAG_VERSIONS`, and only if ``XLA_FLAGS`` does not
-mention it already. Nothing here imports jax.
+mention it already. Nothing here imports jax; XLA reads ``XLA_FLAGS`` when
+its first backend starts, so call it before the first computation (importing
+jax or jaxsafe does not start one). Used by the tests, benchmarks and train.
 """
 
 from __future__ import annotations
