@@ -148,7 +148,12 @@ def main() -> None:
              f"Machine: {json.dumps(info)}", "",
              f"`python benchmarks/env_throughput.py --envs {args.envs} --tasks {args.tasks} "
              f"--freq {args.freq:g} --steps {args.steps}`; safe action mode, float32, "
-             f"random actions; physics step 1/240 s.", "", header,
+             f"random actions; physics step 1/240 s.", "",
+             f"Load average (1 min) {info['loadavg_start'][0]:.1f} at the start, "
+             f"{info['loadavg_end'][0]:.1f} at the end, on {info['cores']} cores (this run "
+             "alone keeps it near the core count; above it, other processes shared the "
+             "machine and the absolute rates are low, the env / bare ratio less so).", "",
+             header,
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         bare, ratio, phys = "-", "-", "-"

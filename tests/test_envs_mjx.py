@@ -22,8 +22,8 @@ from envs.base import IIWA7_XML, ArmSimulator
 from envs.rollout import episodes
 
 # The arm's servos track random setpoints at 20 Hz to within this (rad); measured
-# 0.019 rad worst over 16 episodes of 1 s, 0.008 mean: the PD servo lags by
-# about acc / kp (up to 15 / 2000 rad) plus the jerk's transients.
+# 0.036 rad worst over 1000 episodes of 5 s (the slow test), 0.009 mean: the PD
+# servo lags by about acc / kp (up to 15 / 2000 rad) plus the jerk's transients.
 TRACKING_BOUND = 0.05
 # The no-adaptations baseline follows its reference to within this (rad): measured 8e-4.
 BASELINE_DEVIATION = 0.01

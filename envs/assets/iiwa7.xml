@@ -12,7 +12,11 @@
   2, 3 and 4 violate the triangle inequality of a rigid body (A + B >= C);
   compiler balanceinertia replaces those by their mean (MuJoCo's rule).
 
-  Joint position limits equal jaxsafe.JointLimits.iiwa7 (rad). Body frames
+  Joint position limits equal jaxsafe.JointLimits.iiwa7 (rad). They are stored
+  as joint ranges but not enforced as constraints (limited="false"): the
+  setpoints keep them in continuous time, and a limit constraint would act only
+  on the servos' tracking overshoot (reported as the tracking error) while it
+  makes every MJX step run the constraint solver. Body frames
   are parallel to {S} at the zero configuration; body positions are the joint
   heights. Joints 2 and 6 turn about +y, joint 4 about -y (as published).
 
@@ -37,7 +41,7 @@
   <default>
     <default class="arm">
       <geom type="capsule" contype="2" conaffinity="0" rgba="0.9 0.5 0.1 1" density="0"/>
-      <joint type="hinge" damping="0.5" armature="0.1"/>
+      <joint type="hinge" damping="0.5" armature="0.1" limited="false"/>
       <position ctrllimited="false" forcelimited="true"/>
     </default>
   </default>
