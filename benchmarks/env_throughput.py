@@ -106,6 +106,39 @@ def time_bare(env, n: int, steps: int) -> dict:
     return {"physics_steps_per_s": n * total / per_call, "compile_s": compile_s}
 
 
+def write_results(tag: str, info: dict, args, rows: list[dict]) -> str:
+    """Write ``env_throughput_<tag>.md`` and ``.json``; return the markdown."""
+    info = dict(info, loadavg_end=os.getloadavg())
+    header = ("| task | envs | decision steps/s | physics steps/s | bare mjx.step physics steps/s "
+              "| env / bare | compile s |")
+    lines = [f"# Environment throughput ({tag})", "",
+             f"Machine: {json.dumps(info)}", "",
+             f"`python benchmarks/env_throughput.py --envs {args.envs} --tasks {args.tasks} "
+             f"--freq {args.freq:g} --steps {args.steps}`; safe action mode, float32, "
+             f"random actions; physics step 1/240 s.", "",
+             f"Load average (1 min) {info['loadavg_start'][0]:.1f} at the start, "
+             f"{info['loadavg_end'][0]:.1f} at the end, on {info['cores']} cores (this run "
+             "alone keeps it near the core count; above it, other processes shared the "
+             "machine and the absolute rates are low, the env / bare ratio less so).", "",
+             header, "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        bare, ratio, phys = "-", "-", "-"
+        if "physics_steps_per_s" in r:
+            phys = f"{r['physics_steps_per_s']:.4g}"
+        if "bare_physics_steps_per_s" in r:
+            bare = f"{r['bare_physics_steps_per_s']:.4g}"
+            ratio = f"{r['env_over_bare']:.2f}"
+        lines.append(
+            f"| {r['task']} | {r['envs']} | {r['decision_steps_per_s']:.4g} | "
+            f"{phys} | {bare} | {ratio} | {r['compile_s']:.0f} |")
+    text = "\n".join(lines) + "\n"
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"env_throughput_{tag}.md").write_text(text)
+    (RESULTS / f"env_throughput_{tag}.json").write_text(
+        json.dumps({"machine": info, "args": vars(args), "rows": rows}, indent=2) + "\n")
+    return text
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", default="64,256", help="comma-separated batch sizes")
@@ -140,37 +173,8 @@ def main() -> None:
                 row["env_over_bare"] = row["physics_steps_per_s"] / bare["physics_steps_per_s"]
             rows.append(row)
             print(json.dumps(row), flush=True)
-
-    info["loadavg_end"] = os.getloadavg()
-    header = ("| task | envs | decision steps/s | physics steps/s | bare mjx.step physics steps/s "
-              "| env / bare | compile s |")
-    lines = [f"# Environment throughput ({tag})", "",
-             f"Machine: {json.dumps(info)}", "",
-             f"`python benchmarks/env_throughput.py --envs {args.envs} --tasks {args.tasks} "
-             f"--freq {args.freq:g} --steps {args.steps}`; safe action mode, float32, "
-             f"random actions; physics step 1/240 s.", "",
-             f"Load average (1 min) {info['loadavg_start'][0]:.1f} at the start, "
-             f"{info['loadavg_end'][0]:.1f} at the end, on {info['cores']} cores (this run "
-             "alone keeps it near the core count; above it, other processes shared the "
-             "machine and the absolute rates are low, the env / bare ratio less so).", "",
-             header,
-             "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        bare, ratio, phys = "-", "-", "-"
-        if "physics_steps_per_s" in r:
-            phys = f"{r['physics_steps_per_s']:.4g}"
-        if "bare_physics_steps_per_s" in r:
-            bare = f"{r['bare_physics_steps_per_s']:.4g}"
-            ratio = f"{r['env_over_bare']:.2f}"
-        lines.append(
-            f"| {r['task']} | {r['envs']} | {r['decision_steps_per_s']:.4g} | "
-            f"{phys} | {bare} | {ratio} | {r['compile_s']:.0f} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"env_throughput_{tag}.md").write_text(text)
-    (RESULTS / f"env_throughput_{tag}.json").write_text(
-        json.dumps({"machine": info, "args": vars(args), "rows": rows}, indent=2) + "\n")
+            write_results(tag, info, args, rows)  # after every row: a hung run keeps its rows
+    print(write_results(tag, info, args, rows))
 
 
 if __name__ == "__main__":
