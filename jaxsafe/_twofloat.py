@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["two_sum", "fast_two_sum", "two_prod", "high_half"]
+__all__ = ["two_sum", "two_prod", "high_half"]
 
 
 def two_sum(a, b):
@@ -22,12 +22,6 @@ def two_sum(a, b):
     s = a + b
     bb = s - a
     return s, (a - (s - bb)) + (b - bb)
-
-
-def fast_two_sum(a, b):
-    """:func:`two_sum` where ``|a| >= |b|`` (or ``a == 0``), in three operations."""
-    s = a + b
-    return s, b - (s - a)
 
 
 # Low mantissa bits cleared by the split: the high half keeps 12 of float32's

@@ -94,64 +94,55 @@ class Preset:
         return cls(**data)
 
 
-PRESETS: dict[str, Preset] = {
-    # Chosen on the 2-core CPU (velocity_max, 20 Hz, safe; brax PPO 1.2M steps):
-    # 8 minibatches x 8 passes and lr 3e-3 reached 0.83 average velocity from
-    # 0.29; lr 1e-3 0.80; 4 x 4 passes at 400k steps 0.55-0.62.
-    "smoke": Preset(
-        description="CPU, kinematic backend, about 3 minutes on 2 cores; must visibly learn",
-        backend="kinematic",
-        trajectories=12_000,
-        max_seconds=None,
-        num_envs=512,
-        batch_size=256,
-        num_minibatches=8,
-        unroll_length=10,
-        num_updates_per_batch=8,
-        learning_rate=3e-3,
-        entropy_cost=1e-3,
-        reward_scaling=1.0,
-        max_grad_norm=1.0,
-        normalize_observations=True,
-        clipping_epsilon=0.2,
-        gae_lambda=0.95,
-        horizon_seconds=1.0,
-        num_evals=7,
-        num_eval_envs=64,
-        policy_hidden=(32, 32),
-        value_hidden=(64, 64),
-    ),
-    # The smoke settings scaled to one GPU: 8x the environments, 4x the
-    # minibatch, twice the minibatches (163 840 steps per update, 128 SGD steps),
-    # wider networks. The budget is the wall clock: training stops at the first
-    # evaluation after 240 s (compilation included), so that a run ends within
-    # ~5 minutes whatever the card's speed; 1M trajectories (1e8 steps at 20 Hz)
-    # is only an upper bound. 41 evaluations: one every 1/40 of that bound, for
-    # the stop's granularity and the convergence point's resolution.
-    "paper": Preset(
-        description="one GPU (H100 class), the settings behind the reported results",
-        backend=None,
-        trajectories=1_000_000,
-        max_seconds=240.0,
-        num_envs=4096,
-        batch_size=1024,
-        num_minibatches=16,
-        unroll_length=10,
-        num_updates_per_batch=8,
-        learning_rate=3e-3,
-        entropy_cost=1e-3,
-        reward_scaling=1.0,
-        max_grad_norm=1.0,
-        normalize_observations=True,
-        clipping_epsilon=0.2,
-        gae_lambda=0.95,
-        horizon_seconds=1.0,
-        num_evals=41,
-        num_eval_envs=256,
-        policy_hidden=(64, 64),
-        value_hidden=(128, 128),
-    ),
-}
+# Chosen on the 2-core CPU (velocity_max, 20 Hz, safe; brax PPO 1.2M steps):
+# 8 minibatches x 8 passes and lr 3e-3 reached 0.83 average velocity from
+# 0.29; lr 1e-3 0.80; 4 x 4 passes at 400k steps 0.55-0.62.
+_SMOKE = Preset(
+    description="CPU, kinematic backend, about 3 minutes on 2 cores; must visibly learn",
+    backend="kinematic",
+    trajectories=12_000,
+    max_seconds=None,
+    num_envs=512,
+    batch_size=256,
+    num_minibatches=8,
+    unroll_length=10,
+    num_updates_per_batch=8,
+    learning_rate=3e-3,
+    entropy_cost=1e-3,
+    reward_scaling=1.0,
+    max_grad_norm=1.0,
+    normalize_observations=True,
+    clipping_epsilon=0.2,
+    gae_lambda=0.95,
+    horizon_seconds=1.0,
+    num_evals=7,
+    num_eval_envs=64,
+    policy_hidden=(32, 32),
+    value_hidden=(64, 64),
+)
+
+# The smoke settings scaled to one GPU: 8x the environments, 4x the
+# minibatch, twice the minibatches (163 840 steps per update, 128 SGD steps),
+# wider networks. The budget is the wall clock: training stops at the first
+# evaluation after 240 s (compilation included), so that a run ends within
+# ~5 minutes whatever the card's speed; 1M trajectories (1e8 steps at 20 Hz)
+# is only an upper bound. 41 evaluations: one every 1/40 of that bound, for
+# the stop's granularity and the convergence point's resolution.
+_PAPER = _SMOKE.replace(
+    description="one GPU (H100 class), the settings behind the reported results",
+    backend=None,
+    trajectories=1_000_000,
+    max_seconds=240.0,
+    num_envs=4096,
+    batch_size=1024,
+    num_minibatches=16,
+    num_evals=41,
+    num_eval_envs=256,
+    policy_hidden=(64, 64),
+    value_hidden=(128, 128),
+)
+
+PRESETS: dict[str, Preset] = {"smoke": _SMOKE, "paper": _PAPER}
 
 
 def get_preset(name: str) -> Preset:
