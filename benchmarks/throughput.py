@@ -32,6 +32,7 @@ import jaxsafe as js  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 MIN_SECONDS = 0.5  # time each configuration for at least this long
+CPU_PEER_BATCH = 65536  # largest batch timed on the host CPU beside an accelerator
 
 
 def machine() -> dict:
@@ -60,8 +61,13 @@ def reachable_states(freq: float, n: int, seed: int = 0):
     return flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
 
-def time_jax(freq: float, states, batch: int, dtype) -> float:
-    """Joint evaluations per second for one batch size and dtype."""
+def time_jax(freq: float, states, batch: int, dtype, device=None) -> float:
+    """Joint evaluations per second for one batch size and dtype on ``device``."""
+    with jax.default_device(device or jax.devices()[0]):
+        return _time_jax(freq, states, batch, dtype)
+
+
+def _time_jax(freq: float, states, batch: int, dtype) -> float:
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt).astype(dtype)
     reps = -(-batch // len(states[0]))
@@ -82,9 +88,9 @@ def time_klimits(freq: float, states, n_calls: int = 20000) -> float | None:
     """Joint evaluations per second of klimits (7-joint calls from Python)."""
     try:
         from peers import klimits_range
-    except Exception:  # klimits not installed (e.g. on an accelerator host)
+        f = klimits_range(freq)
+    except ImportError:  # klimits not installed (e.g. on an accelerator host)
         return None
-    f = klimits_range(freq)
     p, v, a = states
     n = min(n_calls, len(p))
     start = time.perf_counter()
@@ -110,18 +116,28 @@ def main(argv=None) -> int:
         for dtype in (np.float32, np.float64):
             rate = time_jax(args.freq, states, batch, dtype)
             rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
-                         "joint_evals_per_s": rate,
+                         "platform": info["platform"], "joint_evals_per_s": rate,
+                         "ratio_vs_klimits": None if ref is None else rate / ref})
+    if info["platform"] != "cpu":
+        # Same-run peer on an accelerator host: the same jitted function on the
+        # host's CPUs (klimits is usually not installed there).
+        batch = min(max(batches), CPU_PEER_BATCH)
+        for dtype in (np.float32, np.float64):
+            rate = time_jax(args.freq, states, batch, dtype, jax.devices("cpu")[0])
+            rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
+                         "platform": "cpu (same host)", "joint_evals_per_s": rate,
                          "ratio_vs_klimits": None if ref is None else rate / ref})
     tag = args.tag or f"{info['platform']}_{info['device']}".replace(" ", "_").replace("/", "_")
     lines = [f"# Throughput of safe_acceleration_range ({args.freq:g} Hz iiwa states)", "",
              f"Machine: {info}", "",
              f"klimits (7-joint Python calls, same run): "
              f"{'not installed' if ref is None else f'{ref:.3e} joint evals/s'}", "",
-             "| batch x 7 | dtype | joint evals/s | x klimits |", "|---|---|---|---|"]
+             "| platform | batch x 7 | dtype | joint evals/s | x klimits |",
+             "|---|---|---|---|---|"]
     for r in rows:
         ratio = "-" if r["ratio_vs_klimits"] is None else f"{r['ratio_vs_klimits']:.1f}"
-        lines.append(f"| {r['batch']} x 7 | {r['dtype']} | {r['joint_evals_per_s']:.3e} "
-                     f"| {ratio} |")
+        lines.append(f"| {r['platform']} | {r['batch']} x 7 | {r['dtype']} "
+                     f"| {r['joint_evals_per_s']:.3e} | {ratio} |")
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
