@@ -86,6 +86,16 @@ class Status:
 # is smooth (benchmarks/tightness.py measures what is left).
 SOLVER_ITERATIONS = 12
 
+# The iterations are unrolled, so that XLA can fuse each side's whole solve
+# (closed-form cap, residuals, bracketing) into one elementwise kernel with no
+# intermediate arrays; a loop would store its carry to memory every iteration.
+# Fusion needs one more thing: the ends and flags of both sides leave as one
+# stacked array behind an optimization barrier (see
+# :func:`safe_acceleration_range_with_status`). With several separate outputs
+# XLA:CPU split the solve into dozens of kernels and recomputed shared parts
+# for each output, 3x the work (benchmarks/throughput.py measures the result).
+SOLVER_UNROLL = True
+
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
 # <= tol / 2. A state is flagged unrecoverable only when even the strongest
@@ -114,6 +124,8 @@ FEASIBILITY_TOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
 # rounding (1e-14 of the span) needs no margin.
 LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
                 np.dtype(np.float64): 0.0}
+
+
 
 
 class _Side(NamedTuple):
@@ -409,7 +421,7 @@ def _solve(side: _Side, dt, pos, vel, acc):
     gl0 = jnp.where(bracketed, g_bot, -1.0)
     gh0 = jnp.where(bracketed, g_cap, 1.0)
     carry = (bottom, gl0, cap, gh0, jnp.zeros(bottom.shape, jnp.int32))
-    xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry)[0]
+    xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry, unroll=SOLVER_UNROLL)[0]
     # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
     # below the top is a root of the residual (case 0, implicit gradient).
     # Flag only beyond tol past the untightened limits (LIMIT_MARGIN).
@@ -493,6 +505,9 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
     hi, bad_hi = _upper_end(upper, dt, pos_s, vel_s, acc_s)
     neg_lo, bad_lo = _upper_end(lower, dt, -pos_s, -vel_s, -acc_s)
+    # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
+    hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
+        jnp.stack([hi, bad_hi, neg_lo, bad_lo]))
     lo = -neg_lo
     bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
     empty = (lo > hi) & ~bad_hi & ~bad_lo
