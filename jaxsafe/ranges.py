@@ -377,9 +377,10 @@ def _accepted_upper_bound(side: _Side, dt, pos, vel, acc, tol):
 def _solve(side: _Side, dt, pos, vel, acc):
     """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom."""
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
+    flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
     bottom, top = _bounds(side, acc)
     # Nothing above the closed-form bound is accepted: search below it.
-    cap = jnp.clip(_accepted_upper_bound(side, dt, pos, vel, acc, tol), bottom, top)
+    cap = jnp.clip(_accepted_upper_bound(side, dt, pos, vel, acc, flag_tol), bottom, top)
 
     def r(x):
         return _residual(side, dt, pos, vel, acc, x)
@@ -388,11 +389,22 @@ def _solve(side: _Side, dt, pos, vel, acc):
     # setpoint); flagged: the bottom's residual > tol. A setpoint accepted at
     # the previous step promised this certificate tail; re-evaluated here from
     # the rounded state it may exceed tol / 2 by rounding, and rejecting it
-    # could leave no setpoint that both sides accept. The level never exceeds
-    # tol, and grows only by that rounding, never by a choice of setpoint.
+    # could leave no setpoint that both sides accept. This part of the level
+    # never exceeds tol, and grows only by that rounding, never by a choice of
+    # setpoint.
     r_bot = r(bottom)
     tail = jnp.clip(_certificate_tail(side, dt, pos, vel, acc), bottom, top)
-    level = jnp.clip(r(tail), 0.5 * tol, tol)
+    r_tail = r(tail)
+    level = jnp.clip(r_tail, 0.5 * tol, tol)
+    # A state already past the acceptance level (inside the float32 margin band,
+    # e.g. at rest between the tightened and the true limit, or rounded into it)
+    # but not flagged: accept what is no worse than the strongest correction
+    # (the residual is non-decreasing in x, so that is the bottom and whatever
+    # ties with it, such as staying at rest). Without this nothing was accepted,
+    # the range came out empty and collapsed to a midpoint that could be a hard
+    # acceleration (the 1e9-step float32 campaign found it; replays in
+    # tests/test_safety.py). No accepted setpoint worsens the state's excess.
+    level = jnp.maximum(level, r_bot)
 
     def g(x):  # accepted where g <= 0
         return r(x) - level
@@ -415,17 +427,25 @@ def _solve(side: _Side, dt, pos, vel, acc):
                 jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
                 jnp.where(ok, 1, -1).astype(jnp.int32))
 
-    # Where the ends decide (top accepted, or bottom not), the iterations run
-    # on a dummy bracket; they can only move xl to accepted points.
-    bracketed = (g_bot <= 0) & (g_cap > 0)
-    gl0 = jnp.where(bracketed, g_bot, -1.0)
+    # The bracket starts at the certificate tail where it is accepted (as it
+    # is by construction): the accepted setpoints can be a sliver far from the
+    # bottom (float32 campaign: 0.006 wide, 25 from the bottom), which 12
+    # iterations from the bottom missed, leaving the range empty.
+    g_tail = r_tail - level
+    from_tail = (g_tail <= 0) & (tail > bottom) & (tail < cap)
+    x0 = jnp.where(from_tail, tail, bottom)
+    g0 = jnp.where(from_tail, g_tail, g_bot)
+    # Where the ends decide (cap accepted, or the start not), the iterations
+    # run on a dummy bracket; they can only move xl to accepted points.
+    bracketed = (g0 <= 0) & (g_cap > 0)
+    gl0 = jnp.where(bracketed, g0, -1.0)
     gh0 = jnp.where(bracketed, g_cap, 1.0)
-    carry = (bottom, gl0, cap, gh0, jnp.zeros(bottom.shape, jnp.int32))
+    carry = (x0, gl0, cap, gh0, jnp.zeros(bottom.shape, jnp.int32))
     xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry, unroll=SOLVER_UNROLL)[0]
     # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
     # below the top is a root of the residual (case 0, implicit gradient).
     # Flag only beyond tol past the untightened limits (LIMIT_MARGIN).
-    infeasible = r_bot > tol + LIMIT_MARGIN[np.dtype(pos.dtype)]
+    infeasible = r_bot > flag_tol
     cap_ok = g_cap <= 0
     case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0))
     x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, jnp.where(cap_ok, cap, xl)))

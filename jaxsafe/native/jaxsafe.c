@@ -375,13 +375,21 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
      * is accepted whatever the level (case 1 if cap == top, else case 0). */
     if (r_cap <= 0.5 * tol) return cap;
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
-    double level = js_clip(js_residual(s, dt, pos, vel, acc, tail), 0.5 * tol, tol);
+    double r_tail = js_residual(s, dt, pos, vel, acc, tail);
+    double level = js_clip(r_tail, 0.5 * tol, tol);
+    /* Past the level but not flagged: accept what ties with the bottom
+     * (ranges._solve explains why). */
+    level = js_max(level, r_bot);
     double g_bot = r_bot - level, g_cap = r_cap - level;
     if (g_cap <= 0) return cap;
-    /* Bracketing: Illinois on odd iterations, bisection on even ones. Where
-     * the bottom is not accepted the iterations run on a dummy bracket. */
-    int bracketed = (g_bot <= 0) && (g_cap > 0);
-    double xl = bottom, gl = bracketed ? g_bot : -1.0;
+    /* Bracketing: Illinois on odd iterations, bisection on even ones, from
+     * the certificate tail where it is accepted (ranges._solve says why).
+     * Where the start is not accepted the iterations run on a dummy bracket. */
+    double g_tail = r_tail - level;
+    int from_tail = (g_tail <= 0) && (tail > bottom) && (tail < cap);
+    double x0 = from_tail ? tail : bottom, g0 = from_tail ? g_tail : g_bot;
+    int bracketed = (g0 <= 0) && (g_cap > 0);
+    double xl = x0, gl = bracketed ? g0 : -1.0;
     double xh = cap, gh = bracketed ? g_cap : 1.0;
     int last = 0;
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
