@@ -302,10 +302,9 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     if (r_cap <= 0.5 * tol) return cap;
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
     double r_tail = js_residual(s, dt, pos, vel, acc, tail);
-    double level = js_clip(r_tail, 0.5 * tol, tol);
-    /* Past the level but not flagged: accept what ties with the bottom
-     * (ranges._solve explains why). */
-    level = js_max(level, r_bot);
+    /* Past tol / 2 but not flagged: accept what ties with the tail or the
+     * bottom (ranges._solve explains why). */
+    double level = js_clip(js_max(r_tail, r_bot), 0.5 * tol, tol);
     double g_bot = r_bot - level, g_cap = r_cap - level;
     if (g_cap <= 0) return cap;
     /* Bracketing: Illinois on odd iterations, bisection on even ones, from

@@ -395,16 +395,15 @@ def _solve(side: _Side, dt, pos, vel, acc):
     r_bot = r(bottom)
     tail = jnp.clip(_certificate_tail(side, dt, pos, vel, acc), bottom, top)
     r_tail = r(tail)
-    level = jnp.clip(r_tail, 0.5 * tol, tol)
-    # A state already past the acceptance level (inside the float32 margin band,
-    # e.g. at rest between the tightened and the true limit, or rounded into it)
-    # but not flagged: accept what is no worse than the strongest correction
-    # (the residual is non-decreasing in x, so that is the bottom and whatever
-    # ties with it, such as staying at rest). Without this nothing was accepted,
-    # the range came out empty and collapsed to a midpoint that could be a hard
+    # A state already past tol / 2 (inside the float32 margin band, e.g. at
+    # rest between the tightened and the true limit, or rounded into it) but
+    # not flagged: accept what is no worse than the certificate tail or the
+    # strongest correction, whichever is higher; they tie (up to rounding) for
+    # a state at rest. Clipped at tol instead, nothing was accepted, the range
+    # came out empty and collapsed to a midpoint that could be a hard
     # acceleration (the 1e9-step float32 campaign found it; replays in
-    # tests/test_safety.py). No accepted setpoint worsens the state's excess.
-    level = jnp.maximum(level, r_bot)
+    # tests/test_safety.py). The level still grows only by rounding.
+    level = jnp.clip(jnp.maximum(r_tail, r_bot), 0.5 * tol, flag_tol)
 
     def g(x):  # accepted where g <= 0
         return r(x) - level

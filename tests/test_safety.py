@@ -70,3 +70,54 @@ def test_float32_rollouts_are_safe(freq):
                                      0.0, 0.0, setpoints)
         for name, value in worst.items():
             assert value.max() <= TOL[np.float32], f"{mode}: {name} violated by {value.max():.3e}"
+
+
+@pytest.mark.parametrize("freq", [1.134, 2.49, 13.443])
+def test_float32_start_at_rest_inside_the_margin_band_is_safe(freq):
+    """A float32 joint at rest between its tightened and its true position
+    limit (a valid state, e.g. a start position) is not flagged, keeps a
+    non-empty range, and pushing outward as hard as the range allows never
+    crosses the true limit. Such starts used to come out EMPTY and collapse to
+    a hard acceleration (1e9 campaign, replay 12:933)."""
+    dt = 1.0 / freq
+    limits = js.JointLimits.iiwa7(dt).astype(np.float32)
+    span = limits.pos_max - limits.pos_min
+    band = float(js.ranges.LIMIT_MARGIN[np.dtype(np.float32)])
+    for frac in (0.1, 0.5, 0.9):
+        for action, pos in ((-1.0, limits.pos_min + frac * band * span),
+                            (1.0, limits.pos_max - frac * band * span)):
+            pos0 = np.broadcast_to(pos, (2, 7)).astype(np.float32)
+            acts = np.full((40, 2, 7), action, np.float32)
+            tr = _rollout(limits, np.float32(dt), pos0, acts)
+            assert (np.asarray(tr.status) == js.Status.OK).all(), (frac, action)
+            assert (np.asarray(tr.acc_lo) <= np.asarray(tr.acc_hi)).all(), (frac, action)
+            worst = reference_violations(limits.astype(np.float64), dt, pos0.astype(np.float64),
+                                         0.0, 0.0, np.asarray(tr.acc[1:], np.float64))
+            for name, value in worst.items():
+                assert value.max() <= 0.0, f"{frac}, {action}: {name} {value.max():.3e}"
+
+
+# Robots of `benchmarks/safety_campaign.py --joint-steps 1e9 --robots 4096
+# --steps 2000 --dtype float32` that broke a limit (up to 2.0 of the velocity
+# span) before the fixes in ranges._solve: three started at rest inside the
+# float32 margin band; three reached a sliver of accepted setpoints far from
+# the bottom of the bracket.
+CAMPAIGN_REPLAYS = ["12:933", "0:668", "12:3175", "6:88", "2:785", "13:390"]
+
+
+def test_float32_campaign_replays_are_safe():
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from safety_campaign import draw_chunk, run_chunk
+
+    for spec in CAMPAIGN_REPLAYS:
+        seed, robot = (int(x) for x in spec.split(":"))
+        limits, dt, pos0, acts, _ = draw_chunk(seed, 4096, 2000, np.float32)
+        sel = lambda x, r=robot: np.asarray(x)[r:r + 1]  # noqa: E731
+        lim = jax.tree_util.tree_map(sel, limits)
+        worst, _, counts = run_chunk(lim, sel(dt), sel(pos0), jnp.asarray(acts[:, robot:robot + 1]))
+        worst = np.asarray(worst).reshape(4, -1).max(axis=1)
+        assert (worst <= 0).all(), f"{spec}: signed excess (pos, vel, acc, jerk) {worst}"
+        assert (np.asarray(counts) == 0).all(), f"{spec}: empty, non-finite, flagged {counts}"
