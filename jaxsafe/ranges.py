@@ -126,8 +126,6 @@ LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
                 np.dtype(np.float64): 0.0}
 
 
-
-
 class _Side(NamedTuple):
     """One side of a joint's limits, seen as an upper side (mirrored for lower)."""
 
@@ -386,7 +384,7 @@ def _solve(side: _Side, dt, pos, vel, acc):
         return _residual(side, dt, pos, vel, acc, x)
 
     # Accepted: residual <= max(tol / 2, residual of the certificate's own next
-    # setpoint); flagged: the bottom's residual > tol. A setpoint accepted at
+    # setpoint); flagged: the bottom's residual > flag_tol. A setpoint accepted at
     # the previous step promised this certificate tail; re-evaluated here from
     # the rounded state it may exceed tol / 2 by rounding, and rejecting it
     # could leave no setpoint that both sides accept. This part of the level
