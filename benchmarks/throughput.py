@@ -112,21 +112,22 @@ def main(argv=None) -> int:
     states = reachable_states(args.freq, min(max(batches), 65536))
     ref = time_klimits(args.freq, states)
     rows = []
+
+    def measure(batch, dtype, platform, device=None):
+        rate = time_jax(args.freq, states, batch, dtype, device)
+        rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
+                     "platform": platform, "joint_evals_per_s": rate,
+                     "ratio_vs_klimits": None if ref is None else rate / ref})
+
     for batch in batches:
         for dtype in (np.float32, np.float64):
-            rate = time_jax(args.freq, states, batch, dtype)
-            rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
-                         "platform": info["platform"], "joint_evals_per_s": rate,
-                         "ratio_vs_klimits": None if ref is None else rate / ref})
+            measure(batch, dtype, info["platform"])
     if info["platform"] != "cpu":
         # Same-run peer on an accelerator host: the same jitted function on the
         # host's CPUs (klimits is usually not installed there).
-        batch = min(max(batches), CPU_PEER_BATCH)
         for dtype in (np.float32, np.float64):
-            rate = time_jax(args.freq, states, batch, dtype, jax.devices("cpu")[0])
-            rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
-                         "platform": "cpu (same host)", "joint_evals_per_s": rate,
-                         "ratio_vs_klimits": None if ref is None else rate / ref})
+            measure(min(max(batches), CPU_PEER_BATCH), dtype, "cpu (same host)",
+                    jax.devices("cpu")[0])
     tag = args.tag or f"{info['platform']}_{info['device']}".replace(" ", "_").replace("/", "_")
     lines = [f"# Throughput of safe_acceleration_range ({args.freq:g} Hz iiwa states)", "",
              f"Machine: {info}", "",
