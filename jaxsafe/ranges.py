@@ -469,6 +469,26 @@ def _upper_end_jvp(primals, tangents):
     return (x, infeasible.astype(x.dtype)), (t_x, jnp.zeros_like(x))
 
 
+def _flat_operands(shape, *operands):
+    """Every operand broadcast to ``shape``, flattened to 1-D, behind a barrier.
+
+    Both measured on XLA:CPU with per-joint limit arrays (``4096 x 7``,
+    ``benchmarks/safety_campaign.py``); nothing changes in the values:
+
+    * flat: with a trailing axis of 7 joints the fused solve is a loop nest
+      whose innermost loop runs 7 times, and whether LLVM vectorizes it
+      depended on the surrounding program (scalar code there, 8x the time);
+      one flat loop is vectorized 8 wide.
+    * barrier: inside a ``lax.scan`` (a rollout, a training step), XLA hoists
+      every subexpression of the limits alone out of the loop and feeds each
+      to the solve as its own array (over 1000 of them, streamed from memory
+      every step). Past the barrier everything counts as depending on the
+      state, so only the limits' per-side arrays enter the solve.
+    """
+    flat = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape).reshape(-1), operands)
+    return jax.lax.optimization_barrier(flat)
+
+
 def _check_inputs(limits: JointLimits, dt, **state) -> None:
     """Eager validation (outside jit): types, dt, and broadcastable shapes."""
     if not isinstance(limits, JointLimits):
@@ -514,9 +534,7 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
     dt = jnp.asarray(dt, dtype)
     upper, lower = _sides(limits, dt, dtype)
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
-    pos, vel, acc, dt = (jnp.broadcast_to(v, shape) for v in (pos, vel, acc, dt))
-    upper, lower = (jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), s)
-                    for s in (upper, lower))
+    upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
@@ -546,7 +564,7 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
               + bad_lo.astype(jnp.int32) * Status.LOWER_UNRECOVERABLE
               + empty.astype(jnp.int32) * Status.EMPTY)
     status = jnp.where(finite, status, Status.NONFINITE)
-    return lo, hi, status
+    return lo.reshape(shape), hi.reshape(shape), status.reshape(shape)
 
 
 def safe_acceleration_range(limits: JointLimits, dt, pos, vel, acc):
