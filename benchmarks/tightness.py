@@ -1,6 +1,6 @@
 """Range width over exact width, per frequency, on states of our own rollouts.
 
-``python benchmarks/tightness.py [--states 60] [--freqs 1,2.5,4,10,20,120]``
+``python benchmarks/tightness.py [--states 60] [--freqs 1,2.5,4,10,20,120] [--tag T]``
 
 States come from random-action and bang-bang rollouts of the iiwa through
 jaxsafe's own range (float64). For each sampled (state, joint) the exact range
@@ -86,6 +86,8 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--states", type=int, default=60)
     parser.add_argument("--freqs", default="1,2.5,4,10,20,120")
+    parser.add_argument("--tag", default=None,
+                        help="write tightness_TAG.md/.json (split long runs over processes)")
     args = parser.parse_args(argv)
     rows = []
     for f in (float(x) for x in args.freqs.split(",")):
@@ -105,8 +107,9 @@ def main(argv=None) -> int:
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "tightness.md").write_text(text)
-    (RESULTS / "tightness.json").write_text(json.dumps(rows, indent=2))
+    name = f"tightness_{args.tag}" if args.tag else "tightness"
+    (RESULTS / f"{name}.md").write_text(text)
+    (RESULTS / f"{name}.json").write_text(json.dumps(rows, indent=2))
     return 0
 
 

@@ -219,7 +219,40 @@ static inline double js_position_certificate_peak(const jaxsafe_side *s, double 
     js_interval_max(p_r, v_r, a_r, y, dt, &p_stage2, &unused_vm, &p_h, &v_h);
     /* Stage 3: hold the floor until the velocity crosses zero. */
     double p_stage3 = v_h > 0 ? jsg_hold_peak(p_h, v_h, y) : p_h;
-    return js_max(js_max(p_stage1, p_stage2), p_stage3);
+    double peak = js_max(js_max(p_stage1, p_stage2), p_stage3);
+    /* From below the floor: the rebound check (ranges.py says why). */
+    if (x >= -b || v_h >= 0) return peak;
+    double floor_ = js_rebound_floor(s, dt, v_r, a_r, s->v_opp);
+    return y >= floor_ ? peak : INFINITY;
+}
+
+/* ranges._return_setpoint */
+static inline double js_return_setpoint(const jaxsafe_side *s, double dt, double pos, double vel,
+                                        double acc) {
+    double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos));
+    double c = js_max(js_max(acc - s->j_dn, s->a_min), js_max(floor_, -s->j_up));
+    return js_min(c, 0.0);
+}
+
+/* ranges._stop_drift */
+static inline double js_stop_drift(const jaxsafe_side *s, double dt, double vel) {
+    if (!(vel > 0)) return 0.0;
+    double b = s->brake;
+    if (!(b > 0)) return INFINITY;
+    double t = dt + b * dt / s->j_dn;
+    return vel * t + vel * vel / b;
+}
+
+/* ranges._return_certificate_peak */
+static inline double js_return_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
+                                                double vel1, double x) {
+    double c = js_return_setpoint(s, dt, pos1, vel1, x);
+    double pk1, pk2, unused_vm, p_c, v_c, p_e, v_end;
+    js_interval_max(pos1, vel1, x, c, dt, &pk1, &unused_vm, &p_c, &v_c);
+    js_interval_max(p_c, v_c, c, 0.0, dt, &pk2, &unused_vm, &p_e, &v_end);
+    if (!(c >= x - s->j_dn)) return INFINITY;
+    double peak = js_max(js_max(pk1, pk2), p_e + js_stop_drift(s, dt, js_max(v_end, 0.0)));
+    return peak;
 }
 
 /* ranges._certificate_tail */
@@ -238,6 +271,10 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
     } else {
         vel_next = js_min(acc + s->j_up, 0.0);
     }
+    if (js_return_certificate_peak(s, dt, pos, vel, acc)
+        < js_position_certificate_peak(s, dt, pos, vel, acc)) {
+        pos_next = js_return_setpoint(s, dt, pos, vel, acc);
+    }
     return js_min(pos_next, vel_next);
 }
 
@@ -250,7 +287,9 @@ static double js_residual(const jaxsafe_side *s, double dt, double pos, double v
     double r_vel = (v_peak - s->v_lim) / s->v_scale;
     double r_pos = -1.0;
     if (s->p_finite != 0.0) {
-        double p_peak = js_max(ext_pos_max, js_position_certificate_peak(s, dt, pos1, vel1, x));
+        double p_cert = js_min(js_position_certificate_peak(s, dt, pos1, vel1, x),
+                               js_return_certificate_peak(s, dt, pos1, vel1, x));
+        double p_peak = js_max(ext_pos_max, p_cert);
         r_pos = (p_peak - s->p_lim) / s->p_scale;
     }
     return js_max(r_vel, r_pos);
@@ -268,7 +307,7 @@ static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, d
     }
     if (s->p_finite == 0.0) return js_min(x_vel, INFINITY);
     double p_max = s->p_lim + tol * s->p_scale;
-    double b = s->brake;
+    double b = -s->a_min; /* the return certificate may brake down to a_min */
     double p0_ = pos + vel * dt + dt * dt * acc / 3.0, k = dt * dt / 6.0;
     double v0_ = vel + dt * acc / 2.0, h = dt / 2.0;
     double x_lin = (p_max - p0_) / k;

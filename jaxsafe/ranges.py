@@ -23,7 +23,14 @@ and a certificate continuation after it stay below ``vel_max`` and
   the largest braking whose worst rebound keeps ``vel >= vel_min``, scaled
   down together with the opposite side's floor where a rebound plus the
   opposite stop would not fit in the position span (:func:`_sides`); the peak
-  position is the exact maximum of the cubic pieces.
+  position is the exact maximum of the cubic pieces;
+* return certificate (also for the position, whichever peaks lower): one step
+  down to a setpoint chosen for this state (fastest ramp, but not below the
+  rebound floor, ``a_min`` or ``-j_up``), one step back to 0, counted where the
+  velocity then ends at or below 0. Where the brake floor, sized for the worst
+  state, brakes too gently (long steps: ``b`` is 0.2-0.4 of ``-a_min`` at
+  2.5 Hz for the iiwa), this one brakes as hard as the rebound allows
+  (``benchmarks/tightness.py``).
 
 Why no dead ends: the setpoint accepted now promises its certificate; one
 step later the certificate's next setpoint (:func:`_certificate_tail`) is
@@ -306,7 +313,67 @@ def _position_certificate_peak(side: _Side, dt, pos1, vel1, x):
     # Stage 3: hold the floor until the velocity crosses zero.
     p_h, v_h = step(p_r, v_r, a_r, y, dt)
     p_stage3 = jnp.where(v_h > 0, gen.hold_peak(p_h, v_h, y), p_h)
-    return jnp.maximum(jnp.maximum(p_stage1, p_stage2), p_stage3)
+    peak = jnp.maximum(jnp.maximum(p_stage1, p_stage2), p_stage3)
+    # From below the floor (x < -b) the velocity may cross zero while the
+    # acceleration still ramps up to -b; the rebound from there is not the one
+    # the floor was sized for: check that its careful return keeps what the
+    # floor guarantees, vel >= v_opp (not a certificate otherwise).
+    floor = _rebound_floor(side, dt, v_r, a_r, side.v_opp)
+    designed = (x >= -b) | (v_h >= 0) | (y >= floor)
+    return jnp.where(designed, peak, jnp.inf)
+
+
+def _return_setpoint(side: _Side, dt, pos, vel, acc):
+    """The return certificate's next setpoint after ``acc``: down at the fastest
+    jerk, not below the rebound floor nor below ``-j_up`` (so that one step
+    returns it to 0), and not above 0."""
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
+    c = jnp.maximum(jnp.maximum(acc - side.j_dn, side.a_min), jnp.maximum(floor, -side.j_up))
+    return jnp.minimum(c, 0.0)
+
+
+def _stop_drift(side: _Side, dt, vel):
+    """Upper bound (rad) on how far the position certificate, started at
+    acceleration 0 with velocity ``vel >= 0`` (rad/s), still travels.
+
+    Its setpoints ramp to ``-b`` at the fastest jerk and hold it; linearly
+    interpolated, the acceleration is never above the continuous fastest ramp
+    delayed by one step, which takes ``t_r = b dt / j_dn`` to reach ``-b``.
+    So the velocity, never above ``vel`` meanwhile, reaches 0 within
+    ``dt + t_r + vel / b``: travel at most ``vel (dt + t_r) + vel^2 / b``.
+    Loose, but only used where the velocity after the return is barely
+    positive; elsewhere the position certificate itself is tighter.
+    """
+    b = side.brake
+    t = dt + b * dt / side.j_dn
+    drift = vel * t + vel * vel / jnp.where(b > 0, b, 1.0)
+    return jnp.where(vel > 0, jnp.where(b > 0, drift, jnp.inf), 0.0)
+
+
+def _return_certificate_peak(side: _Side, dt, pos1, vel1, x):
+    """Peak position after setpoint ``x`` under the return certificate: one
+    step to :func:`_return_setpoint` ``c``, one step back to 0, then, if the
+    velocity is still above 0, the position certificate (its travel bounded
+    by :func:`_stop_drift`). A certificate where the first move is
+    jerk-feasible; elsewhere ``+inf``. Unlike the brake floor ``b``, a bound
+    for the worst state, ``c`` is chosen for this state, so it brakes harder
+    where the rebound allows.
+
+    The peak is continuous where the velocity after the return crosses 0: an
+    accepted setpoint sitting there (the solver finds such edges) stays
+    accepted when the next step re-evaluates it from a rounded state. Counted
+    only for a velocity ending ``<= 0`` instead, the float32 campaign saw the
+    family drop out one step later, the tail fall back to the gentler brake
+    floor, and a limit broken by 7.6e-6 of its span.
+    """
+    c = _return_setpoint(side, dt, pos1, vel1, x)
+    p_c, v_c = step(pos1, vel1, x, c, dt)
+    zero = jnp.zeros_like(c)
+    p_end, v_end = step(p_c, v_c, c, zero, dt)
+    peak = jnp.maximum(interval_extrema(pos1, vel1, x, c, dt).pos_max,
+                       interval_extrema(p_c, v_c, c, zero, dt).pos_max)
+    peak = jnp.maximum(peak, p_end + _stop_drift(side, dt, jnp.maximum(v_end, 0.0)))
+    return jnp.where(c >= x - side.j_dn, peak, jnp.inf)
 
 
 def _certificate_tail(side: _Side, dt, pos, vel, acc):
@@ -323,6 +390,12 @@ def _certificate_tail(side: _Side, dt, pos, vel, acc):
     crossing = _crossing_setpoint(side, ramp, floor)
     vel_next = jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
                          jnp.minimum(acc + side.j_up, 0.0))
+    # Where the velocity certificate's continuation also keeps the position
+    # (and peaks lower than the brake certificate), it is the position
+    # certificate too.
+    returns = (_return_certificate_peak(side, dt, pos, vel, acc)
+               < _position_certificate_peak(side, dt, pos, vel, acc))
+    pos_next = jnp.where(returns, _return_setpoint(side, dt, pos, vel, acc), pos_next)
     return jnp.minimum(pos_next, vel_next)
 
 
@@ -331,7 +404,9 @@ def _residual(side: _Side, dt, pos, vel, acc, x):
     ext = interval_extrema(pos, vel, acc, x, dt)
     pos1, vel1 = step(pos, vel, acc, x, dt)
     v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, pos1, vel1, x))
-    p_peak = jnp.maximum(ext.pos_max, _position_certificate_peak(side, dt, pos1, vel1, x))
+    p_cert = jnp.minimum(_position_certificate_peak(side, dt, pos1, vel1, x),
+                         _return_certificate_peak(side, dt, pos1, vel1, x))
+    p_peak = jnp.maximum(ext.pos_max, p_cert)
     r_vel = (v_peak - side.v_lim) / side.v_scale
     r_pos = jnp.where(side.p_finite, (p_peak - side.p_lim) / side.p_scale, -1.0)
     return jnp.maximum(r_vel, r_pos)
@@ -360,7 +435,7 @@ def _accepted_upper_bound(side: _Side, dt, pos, vel, acc, tol):
     x_vel = jnp.where(c <= 0, side.j_dn * (jnp.sqrt(arg) - 0.5), 0.0)
     # Position: p1 = p0_ + k x, v1 = v0_ + h x.
     p_max = side.p_lim + tol * side.p_scale
-    b = side.brake
+    b = -side.a_min  # the return certificate may brake down to a_min
     p0_, k = pos + vel * dt + dt * dt * acc / 3.0, dt * dt / 6.0
     v0_, h = vel + dt * acc / 2.0, dt / 2.0
     x_lin = (p_max - p0_) / k

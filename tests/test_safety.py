@@ -101,8 +101,10 @@ def test_float32_start_at_rest_inside_the_margin_band_is_safe(freq):
 # --steps 2000 --dtype float32` that broke a limit (up to 2.0 of the velocity
 # span) before the fixes in ranges._solve: three started at rest inside the
 # float32 margin band; three reached a sliver of accepted setpoints far from
-# the bottom of the bracket.
-CAMPAIGN_REPLAYS = ["12:933", "0:668", "12:3175", "6:88", "2:785", "13:390"]
+# the bottom of the bracket. Two more broke a position limit by 7.6e-6 of the
+# span with the first return certificate, counted only where its velocity
+# ended <= 0 (see ranges._return_certificate_peak).
+CAMPAIGN_REPLAYS = ["12:933", "0:668", "12:3175", "6:88", "2:785", "13:390", "8:7", "4:318"]
 
 
 def test_float32_campaign_replays_are_safe():
