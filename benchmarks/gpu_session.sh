@@ -39,10 +39,11 @@ for stage in "$@"; do
   echo "=== $stage $(date -u +%T)" | tee -a "$OUT/log"
   case $stage in
     core)
-      (cd benchmarks && timeout 150 python3 throughput.py \
-         --batches 4096,65536,1048576,4194304 --tag gpu
-       timeout 240 python3 safety_campaign.py --joint-steps 1e9 --robots 65536 \
-         --steps 2000 --dtype float32 --tag gpu) ;;
+      # Campaign first (the GPU compile of a range takes about a minute on an
+      # H100); actions drawn on the device; two chunks of 5e8 joint-steps.
+      (cd benchmarks && timeout 245 python3 safety_campaign.py --joint-steps 1e9 \
+         --robots 65536 --steps 1100 --dtype float32 --device-actions --max-seconds 170 --tag gpu
+       timeout 150 python3 throughput.py --batches 4194304,1048576 --dtypes float32 --tag gpu) ;;
     envs) timeout 300 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;

@@ -2,6 +2,7 @@
 
 ``python benchmarks/safety_campaign.py --joint-steps 1e7 [--dtype float64]``
 ``python benchmarks/safety_campaign.py --replay SEED:ROBOT``
+``python benchmarks/safety_campaign.py --dtype float32 --device-actions ...`` (accelerators)
 
 Each chunk draws ``--robots`` robots of 7 joints from a seed: asymmetric
 random limits (scale of the iiwa, see ``draw_chunk``), a prediction frequency
@@ -19,9 +20,11 @@ with the ten worst cases, each replayable by ``--replay SEED:ROBOT``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import pathlib
 import time
+from typing import NamedTuple
 
 from jaxsafe.xla_flags import add_cpu_fusion_flag  # noqa: E402
 
@@ -43,9 +46,8 @@ MODES = ("random", "bang", "const")
 FIELDS = ("pos", "vel", "acc", "jerk")
 
 
-def draw_chunk(seed: int, robots: int, steps: int, dtype):
-    """Limits, dt, start positions and actions of one chunk (deterministic in seed)."""
-    rng = np.random.default_rng(seed)
+def _draw_robots(rng, robots: int):
+    """Per-robot draws: limits, dt, start positions, action modes and frequencies."""
     shape = (robots, N_JOINTS)
     u = lambda lo, hi, s=shape: rng.uniform(lo, hi, s)
     pmax, vmax, amax = u(1.0, 3.0), u(1.0, 3.5), u(5.0, 25.0)
@@ -59,13 +61,52 @@ def draw_chunk(seed: int, robots: int, steps: int, dtype):
                             acc_min=amin, acc_max=amax, jerk_min=jmin, jerk_max=jmax)
     pos0 = pmin + u(0.0, 1.0) * (pmax - pmin)
     mode = rng.integers(0, len(MODES), (robots, 1))
+    info = {"freq": freq[:, 0], "jerk_factor": jerk_factor, "mode": mode[:, 0]}
+    return limits, dt, pos0, mode, freq, info
+
+
+def _switch_probability(freq):
+    """Bang-bang switching probability per step: 20 switches/s, at most 0.2 per step."""
+    return np.minimum(0.2, 20.0 / freq)
+
+
+def draw_chunk(seed: int, robots: int, steps: int, dtype):
+    """Limits, dt, start positions and actions of one chunk (deterministic in seed).
+
+    The actions, ``(steps, robots, 7)``, are drawn here on the host (numpy).
+    """
+    rng = np.random.default_rng(seed)
+    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots)
+    shape = (robots, N_JOINTS)
     rand = rng.uniform(-1.0, 1.0, (steps, *shape))
-    switch = rng.uniform(0.0, 1.0, (steps, *shape)) < np.minimum(0.2, 20.0 / freq)
+    switch = rng.uniform(0.0, 1.0, (steps, *shape)) < _switch_probability(freq)
     bang = np.cumprod(np.where(switch, -1.0, 1.0), axis=0)
     const = np.broadcast_to(rng.uniform(-1.0, 1.0, shape), (steps, *shape))
     acts = np.where(mode == 0, rand, np.where(mode == 1, bang, const))
-    info = {"freq": freq[:, 0], "jerk_factor": jerk_factor, "mode": mode[:, 0]}
     return limits.astype(dtype), dt.astype(dtype), pos0.astype(dtype), acts.astype(dtype), info
+
+
+class DeviceActions(NamedTuple):
+    """What :func:`run_chunk_device` draws each step's actions from, on the device."""
+
+    keys: jax.Array  # (robots,) jax.random keys, one per robot
+    mode: jax.Array  # (robots, 1) int: index into MODES
+    const: jax.Array  # (robots, 7) the constant mode's actions
+    switch_p: jax.Array  # (robots, 1) bang-bang switching probability per step
+
+
+def draw_chunk_device(seed: int, robots: int, dtype):
+    """Like :func:`draw_chunk`, but the per-step actions are drawn on the device
+    inside the scan (``jax.random``, keyed by seed, robot and step), so that no
+    ``(steps, robots, 7)`` array is drawn on the host or copied (3.7 GB for
+    65536 robots x 2000 steps in float32). Same per-robot draws."""
+    rng = np.random.default_rng(seed)
+    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots)
+    const = rng.uniform(-1.0, 1.0, (robots, N_JOINTS))
+    keys = jax.random.split(jax.random.key(seed), robots)
+    gen = DeviceActions(keys, jnp.asarray(mode, jnp.int32),
+                        jnp.asarray(const, dtype), jnp.asarray(_switch_probability(freq), dtype))
+    return limits.astype(dtype), dt.astype(dtype), pos0.astype(dtype), gen, info
 
 
 def _excess(lo, hi, vmin, vmax):
@@ -74,53 +115,97 @@ def _excess(lo, hi, vmin, vmax):
     return jnp.maximum(hi - vmax, vmin - lo) / (vmax - vmin)
 
 
-@jax.jit
-def run_chunk(limits, dt, pos0, acts):
-    """Roll out and check; per robot-joint worst violations and counts."""
+def _check_step(limits, dt, carry, action):
+    """One decision step of every robot: range, setpoint, exact checks."""
     lim64 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), limits)
     dt64 = dt.astype(jnp.float64)
+    (p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts = carry
+    lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
+    a_next = js.action_to_acceleration(action, lo, hi)
+    p1, v1, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
+    # Exact check of the setpoint trajectory, integrated in float64.
+    an64 = a_next.astype(jnp.float64)
+    ext = interval_extrema(p64, v64, a64, an64, dt64)
+    jerk = (an64 - a64) / dt64
+    new = jnp.stack([
+        _excess(ext.pos_min, ext.pos_max, lim64.pos_min, lim64.pos_max),
+        _excess(ext.vel_min, ext.vel_max, lim64.vel_min, lim64.vel_max),
+        _excess(an64, an64, lim64.acc_min, lim64.acc_max),
+        _excess(jerk, jerk, lim64.jerk_min, lim64.jerk_max),
+    ])
+    # The range's own guarantee: the interval from the stored state.
+    ext_s = interval_extrema(p.astype(jnp.float64), v.astype(jnp.float64), a64, an64, dt64)
+    local = jnp.stack([
+        _excess(ext_s.pos_min, ext_s.pos_max, lim64.pos_min, lim64.pos_max),
+        _excess(ext_s.vel_min, ext_s.vel_max, lim64.vel_min, lim64.vel_max),
+    ])
+    # The reference itself as a double word in float64 (~1e-30 relative).
+    p64n, v64n, p64_lo, v64_lo = step_compensated(p64, v64, a64, an64, dt64, p64_lo, v64_lo)
+    counts = counts + jnp.stack([
+        (lo > hi).sum(), (~jnp.isfinite(lo) | ~jnp.isfinite(hi)).sum(), (status != 0).sum(),
+    ])
+    return ((p1, v1, a_next, p_err, v_err), (p64n, v64n, an64, p64_lo, v64_lo),
+            jnp.maximum(worst, new), jnp.maximum(worst_local, local), counts)
 
-    def body(carry, action):
-        (p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts = carry
-        lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
-        a_next = js.action_to_acceleration(action, lo, hi)
-        p1, v1, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
-        # Exact check of the setpoint trajectory, integrated in float64.
-        an64 = a_next.astype(jnp.float64)
-        ext = interval_extrema(p64, v64, a64, an64, dt64)
-        jerk = (an64 - a64) / dt64
-        new = jnp.stack([
-            _excess(ext.pos_min, ext.pos_max, lim64.pos_min, lim64.pos_max),
-            _excess(ext.vel_min, ext.vel_max, lim64.vel_min, lim64.vel_max),
-            _excess(an64, an64, lim64.acc_min, lim64.acc_max),
-            _excess(jerk, jerk, lim64.jerk_min, lim64.jerk_max),
-        ])
-        # The range's own guarantee: the interval from the stored state.
-        ext_s = interval_extrema(p.astype(jnp.float64), v.astype(jnp.float64), a64, an64, dt64)
-        local = jnp.stack([
-            _excess(ext_s.pos_min, ext_s.pos_max, lim64.pos_min, lim64.pos_max),
-            _excess(ext_s.vel_min, ext_s.vel_max, lim64.vel_min, lim64.vel_max),
-        ])
-        # The reference itself as a double word in float64 (~1e-30 relative).
-        p64n, v64n, p64_lo, v64_lo = step_compensated(p64, v64, a64, an64, dt64, p64_lo, v64_lo)
-        counts = counts + jnp.stack([
-            (lo > hi).sum(), (~jnp.isfinite(lo) | ~jnp.isfinite(hi)).sum(), (status != 0).sum(),
-        ])
-        carry = ((p1, v1, a_next, p_err, v_err), (p64n, v64n, an64, p64_lo, v64_lo),
-                 jnp.maximum(worst, new),
-                 jnp.maximum(worst_local, local), counts)
-        return carry, None
 
+def _initial_carry(pos0):
     z = jnp.zeros_like(pos0)
     z64 = z.astype(jnp.float64)
-    init = ((pos0, z, z, z, z), (pos0.astype(jnp.float64), z64, z64, z64, z64),
+    return ((pos0, z, z, z, z), (pos0.astype(jnp.float64), z64, z64, z64, z64),
             jnp.full((4, *pos0.shape), -jnp.inf), jnp.full((2, *pos0.shape), -jnp.inf),
             jnp.zeros(3, jnp.int64))
-    (_, _, worst, worst_local, counts), _ = jax.lax.scan(body, init, acts)
+
+
+def _summary(carry):
+    _, _, worst, worst_local, counts = carry
     return worst, worst_local.reshape(2, -1).max(1), counts
 
 
-def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
+@jax.jit
+def run_chunk(limits, dt, pos0, acts):
+    """Roll out and check; per robot-joint worst violations and counts."""
+    carry, _ = jax.lax.scan(lambda c, act: (_check_step(limits, dt, c, act), None),
+                            _initial_carry(pos0), acts)
+    return _summary(carry)
+
+
+@functools.partial(jax.jit, static_argnames="steps")
+def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int):
+    """:func:`run_chunk` with the actions drawn on the device, step by step."""
+
+    def draw(key, t):  # one robot's 7 uniform and 7 switching draws at step t
+        return jax.random.uniform(jax.random.fold_in(key, t), (2, N_JOINTS), pos0.dtype)
+
+    def body(c, t):
+        carry, bang = c
+        u = jax.vmap(draw, (0, None))(gen.keys, t)  # (robots, 2, 7)
+        rand = 2.0 * u[:, 0] - 1.0
+        bang = jnp.where(u[:, 1] < gen.switch_p, -bang, bang)
+        action = jnp.where(gen.mode == 0, rand, jnp.where(gen.mode == 1, bang, gen.const))
+        return (_check_step(limits, dt, carry, action), bang), None
+
+    (carry, _), _ = jax.lax.scan(body, (_initial_carry(pos0), jnp.ones_like(pos0)),
+                                 jnp.arange(steps))
+    return _summary(carry)
+
+
+def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select=None):
+    """Draw chunk ``seed`` and check it; ``select`` (an index array) keeps only
+    those robots, with the actions they had in the whole chunk (replay)."""
+    sel = (lambda tree: tree) if select is None else (
+        lambda tree: jax.tree_util.tree_map(lambda x: x[select], tree))
+    if device_actions:
+        limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype)
+        return run_chunk_device(*sel((limits, dt, pos0, gen)), steps), info
+    limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype)
+    acts = acts if select is None else acts[:, select]
+    return run_chunk(*sel((limits, dt, pos0)), jnp.asarray(acts)), info
+
+
+def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
+             device_actions: bool = False, max_seconds: float = np.inf, progress=None):
+    """Check chunks until ``joint_steps`` (or, after a chunk, until ``max_seconds``
+    have passed: then fewer, as reported); ``progress(dict)`` after each chunk."""
     per_chunk = robots * N_JOINTS * steps
     chunks = max(int(np.ceil(joint_steps / per_chunk)), 1)
     worst_all = np.full(4, -np.inf)
@@ -130,8 +215,8 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
     start = time.perf_counter()
     for c in range(chunks):
         seed = seed0 + c
-        limits, dt, pos0, acts, _ = draw_chunk(seed, robots, steps, dtype)
-        worst, local, counts = jax.device_get(run_chunk(limits, dt, pos0, jnp.asarray(acts)))
+        out, _ = _run(seed, robots, steps, dtype, device_actions)
+        worst, local, counts = jax.device_get(out)
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
         local_all = np.maximum(local_all, local)
         counts_all += counts
@@ -140,9 +225,18 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
         for r in np.argsort(score)[-10:]:
             cases.append((float(score[r]), FIELDS[int(per_robot[:, r].argmax())], seed, int(r)))
         cases = sorted(cases, reverse=True)[:10]
+        done = c + 1
+        elapsed = time.perf_counter() - start
+        if progress is not None:
+            progress({"chunk": done, "of": chunks, "joint_steps": done * per_chunk,
+                      "seconds": elapsed, "worst": dict(zip(FIELDS, worst_all.tolist())),
+                      "empty_nonfinite_flagged": counts_all.tolist()})
+        if elapsed > max_seconds:
+            break
     seconds = time.perf_counter() - start
-    return {"joint_steps": chunks * per_chunk, "chunks": chunks, "robots": robots,
+    return {"joint_steps": done * per_chunk, "chunks": done, "robots": robots,
             "steps": steps, "dtype": np.dtype(dtype).name, "seconds": seconds,
+            "actions": "device" if device_actions else "host",
             "worst": dict(zip(FIELDS, map(float, worst_all))),
             "worst_from_stored_state": {"pos": float(local_all[0]), "vel": float(local_all[1])},
             "empty_ranges": int(counts_all[0]), "nonfinite_outputs": int(counts_all[1]),
@@ -151,12 +245,10 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int):
                             for f, k, s, r in cases]}
 
 
-def replay(spec: str, robots: int, steps: int, dtype) -> None:
+def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False) -> None:
     seed, robot = (int(x) for x in spec.split(":"))
-    limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype)
-    sel = lambda x: np.asarray(x)[robot:robot + 1]
-    lim = jax.tree_util.tree_map(sel, limits)
-    worst, _, counts = run_chunk(lim, sel(dt), sel(pos0), jnp.asarray(acts[:, robot:robot + 1]))
+    (worst, _, counts), info = _run(seed, robots, steps, dtype, device_actions,
+                                    select=np.array([robot]))
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
@@ -174,13 +266,20 @@ def main(argv=None) -> int:
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float64")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--replay", default=None, help="SEED:ROBOT of a reported case")
+    parser.add_argument("--device-actions", action="store_true",
+                        help="draw the per-step actions on the device (for accelerators: "
+                             "no host-side (steps, robots, 7) arrays); other replays")
+    parser.add_argument("--max-seconds", type=float, default=np.inf,
+                        help="stop after the chunk that passes this wall time")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
     dtype = np.dtype(args.dtype).type
     if args.replay:
-        replay(args.replay, args.robots, args.steps, dtype)
+        replay(args.replay, args.robots, args.steps, dtype, args.device_actions)
         return 0
-    out = campaign(args.joint_steps, args.robots, args.steps, dtype, args.seed)
+    out = campaign(args.joint_steps, args.robots, args.steps, dtype, args.seed,
+                   args.device_actions, args.max_seconds,
+                   progress=lambda d: print(json.dumps(d), flush=True))
     info = machine()
     out["machine"] = info
     lines = [f"# Safety campaign ({out['dtype']})", "", f"Machine: {info}", "",
@@ -200,7 +299,8 @@ def main(argv=None) -> int:
               f"{out['nonfinite_outputs']}, flagged states: {out['flagged_states']}", "",
               "Ten robots closest to (or beyond) a limit (replay: "
               "`python benchmarks/safety_campaign.py --replay S:R "
-              f"--robots {out['robots']} --steps {out['steps']} --dtype {out['dtype']}`):", ""]
+              f"--robots {out['robots']} --steps {out['steps']} --dtype {out['dtype']}"
+              f"{' --device-actions' if out['actions'] == 'device' else ''}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
     text = "\n".join(lines) + "\n"

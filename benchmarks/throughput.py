@@ -49,7 +49,16 @@ def machine() -> dict:
 
 
 def reachable_states(freq: float, n: int, seed: int = 0):
-    """``n`` states (pos, vel, acc) of shape (n, 7) from random iiwa rollouts."""
+    """``n`` states (pos, vel, acc) of shape (n, 7) from random iiwa rollouts.
+
+    Rolled out on the CPU even on an accelerator host: it spares the
+    accelerator a compile (about a minute on an H100) for a few hundred steps.
+    """
+    with jax.default_device(jax.devices("cpu")[0]):
+        return _reachable_states(freq, n, seed)
+
+
+def _reachable_states(freq: float, n: int, seed: int):
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt)
     batch = 256
@@ -73,7 +82,10 @@ def _time_jax(freq: float, states, batch: int, dtype) -> float:
     reps = -(-batch // len(states[0]))
     p, v, a = (jnp.asarray(np.tile(x, (reps, 1))[:batch], dtype) for x in states)
     fn = jax.jit(lambda p, v, a: js.safe_acceleration_range(limits, dtype(dt), p, v, a))
+    start = time.perf_counter()
     jax.block_until_ready(fn(p, v, a))  # compile
+    print(f"  {batch} x 7 {np.dtype(dtype).name}: compiled and ran once in "
+          f"{time.perf_counter() - start:.1f} s", flush=True)
     calls, start = 0, time.perf_counter()
     while True:
         jax.block_until_ready(fn(p, v, a))
@@ -105,9 +117,11 @@ def main(argv=None) -> int:
     parser.add_argument("--batches", default="1,64,512,4096,32768",
                         help="comma-separated numbers of 7-joint states per call")
     parser.add_argument("--freq", type=float, default=4.0)
+    parser.add_argument("--dtypes", default="float32,float64")
     parser.add_argument("--tag", default=None, help="results file suffix (default: machine)")
     args = parser.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
+    dtypes = [np.dtype(d).type for d in args.dtypes.split(",")]
     info = machine()
     states = reachable_states(args.freq, min(max(batches), 65536))
     ref = time_klimits(args.freq, states)
@@ -118,18 +132,37 @@ def main(argv=None) -> int:
         rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
                      "platform": platform, "joint_evals_per_s": rate,
                      "ratio_vs_klimits": None if ref is None else rate / ref})
+        print(f"  {platform} {batch} x 7 {np.dtype(dtype).name}: {rate:.3e} joint evals/s",
+              flush=True)
+        write(rows)  # after every row: a run cut off still leaves what it measured
+
+    tag = args.tag or f"{info['platform']}_{info['device']}".replace(" ", "_").replace("/", "_")
+
+    def write(rows):
+        text = report(args.freq, info, ref, rows)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / f"throughput_{tag}.md").write_text(text)
+        (RESULTS / f"throughput_{tag}.json").write_text(json.dumps(
+            {"machine": info, "freq": args.freq, "klimits_joint_evals_per_s": ref,
+             "rows": rows}, indent=2))
+        return text
 
     for batch in batches:
-        for dtype in (np.float32, np.float64):
+        for dtype in dtypes:
             measure(batch, dtype, info["platform"])
     if info["platform"] != "cpu":
         # Same-run peer on an accelerator host: the same jitted function on the
         # host's CPUs (klimits is usually not installed there).
-        for dtype in (np.float32, np.float64):
+        for dtype in dtypes:
             measure(min(max(batches), CPU_PEER_BATCH), dtype, "cpu (same host)",
                     jax.devices("cpu")[0])
-    tag = args.tag or f"{info['platform']}_{info['device']}".replace(" ", "_").replace("/", "_")
-    lines = [f"# Throughput of safe_acceleration_range ({args.freq:g} Hz iiwa states)", "",
+    print(write(rows))
+    return 0
+
+
+def report(freq: float, info: dict, ref, rows) -> str:
+    """The results table, as Markdown."""
+    lines = [f"# Throughput of safe_acceleration_range ({freq:g} Hz iiwa states)", "",
              f"Machine: {info}", "",
              f"klimits (7-joint Python calls, same run): "
              f"{'not installed' if ref is None else f'{ref:.3e} joint evals/s'}", "",
@@ -139,14 +172,7 @@ def main(argv=None) -> int:
         ratio = "-" if r["ratio_vs_klimits"] is None else f"{r['ratio_vs_klimits']:.1f}"
         lines.append(f"| {r['platform']} | {r['batch']} x 7 | {r['dtype']} "
                      f"| {r['joint_evals_per_s']:.3e} | {ratio} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"throughput_{tag}.md").write_text(text)
-    (RESULTS / f"throughput_{tag}.json").write_text(json.dumps(
-        {"machine": info, "freq": args.freq, "klimits_joint_evals_per_s": ref, "rows": rows},
-        indent=2))
-    return 0
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
