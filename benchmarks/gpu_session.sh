@@ -8,6 +8,7 @@
 # so whatever finished comes back even if a later stage is cut off.
 #
 # Stages: core (throughput + 1e9 float32 joint-step safety campaign),
+# kernels (how the range compiles: fused kernels and speed per solver variant),
 # envs (environment throughput), vm20 / vm240 (safe velocity maximization,
 # paper preset, trained and evaluated), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), bop_in_place / bop_on_plate.
@@ -44,6 +45,7 @@ for stage in "$@"; do
       (cd benchmarks && timeout 245 python3 safety_campaign.py --joint-steps 1e9 \
          --robots 65536 --steps 1100 --dtype float32 --device-actions --max-seconds 170 --tag gpu
        timeout 150 python3 throughput.py --batches 4194304,1048576 --dtypes float32 --tag gpu) ;;
+    kernels) (cd benchmarks && timeout 300 python3 kernels.py --batch 1048576 --tag gpu) ;;
     envs) timeout 300 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;

@@ -8,35 +8,35 @@ from helpers import actions
 
 import jaxsafe as js
 
+# Limits and dt are arguments, not constants: one compile serves every frequency.
+_rollout = jax.jit(lambda limits, dt, z, a: js.rollout(limits, dt, z, z, z, a))
+
 
 def _reachable_states(freq, steps, batch, seed):
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt)
-    z = jnp.zeros((batch, 7))
-    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(
-        actions("random", seed, steps, (batch, 7)))
+    tr = _rollout(limits, dt, jnp.zeros((batch, 7)), actions("random", seed, steps, (batch, 7)))
     flat = lambda x: x[:-1].reshape(-1, 7)
     return limits, dt, flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
 
-def _ends_and_grads(limits, dt):
-    def ends(p, v, a):
-        lo, hi = js.safe_acceleration_range(limits, dt, p, v, a)
-        return lo.sum(), hi.sum()
+def _ends(limits, dt, p, v, a):
+    lo, hi = js.safe_acceleration_range(limits, dt, p, v, a)
+    return lo.sum(), hi.sum()
 
-    def grads(p, v, a):
-        g_lo = jax.grad(lambda *x: ends(*x)[0], argnums=(0, 1, 2))(p, v, a)
-        g_hi = jax.grad(lambda *x: ends(*x)[1], argnums=(0, 1, 2))(p, v, a)
-        return g_lo, g_hi
 
-    return jax.jit(grads)
+@jax.jit
+def _grads(limits, dt, p, v, a):
+    g_lo = jax.grad(lambda *x: _ends(limits, dt, *x)[0], argnums=(0, 1, 2))(p, v, a)
+    g_hi = jax.grad(lambda *x: _ends(limits, dt, *x)[1], argnums=(0, 1, 2))(p, v, a)
+    return g_lo, g_hi
 
 
 def test_gradients_are_finite_on_1e5_reachable_states():
     total = 0
     for freq in (2.5, 10.0, 20.0, 240.0):
         limits, dt, p, v, a = _reachable_states(freq, steps=60, batch=64, seed=int(freq))
-        g_lo, g_hi = _ends_and_grads(limits, dt)(p, v, a)
+        g_lo, g_hi = _grads(limits, dt, p, v, a)
         for g in (*g_lo, *g_hi):
             assert np.isfinite(np.asarray(g)).all(), f"non-finite gradient at {freq} Hz"
         total += p.size
@@ -46,10 +46,12 @@ def test_gradients_are_finite_on_1e5_reachable_states():
 def test_gradients_match_central_differences_where_smooth():
     limits, dt, p, v, a = _reachable_states(10.0, steps=40, batch=8, seed=3)
     p, v, a = p[::7], v[::7], a[::7]
-    g_lo, g_hi = _ends_and_grads(limits, dt)(p, v, a)
+    g_lo, g_hi = _grads(limits, dt, p, v, a)
+
+    range_jit = jax.jit(js.safe_acceleration_range)
 
     def ends(p, v, a):
-        return js.safe_acceleration_range(limits, dt, p, v, a)
+        return range_jit(limits, dt, p, v, a)
 
     checked = 0
     for i, h in ((0, 1e-6), (1, 1e-6), (2, 1e-5)):

@@ -1,0 +1,114 @@
+"""How ``safe_acceleration_range`` compiles on this backend, per solver variant.
+
+``python benchmarks/kernels.py [--batch 1048576] [--dtype float32] [--tag T]``
+
+For the default solver and two variants (the bracketing loop not unrolled;
+operands kept at their broadcast shape instead of flattened), prints and
+writes ``benchmarks/results/kernels_<tag>.json`` and ``.md``: compile time,
+the number of fused kernels in the optimized program (``kind=k...`` fusions,
+loop bodies included), the size of the optimized HLO text, and joint
+evaluations per second. On an accelerator it tells a fused solve (a handful
+of kernels) from one that XLA split into many, each streaming its
+intermediates through memory; the CPU run beside it is the peer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import pathlib
+import re
+import time
+
+from jaxsafe.xla_flags import add_cpu_fusion_flag  # noqa: E402
+
+add_cpu_fusion_flag()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from throughput import machine, reachable_states  # noqa: E402
+
+import jaxsafe as js  # noqa: E402
+from jaxsafe import ranges  # noqa: E402
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+MIN_SECONDS = 0.5  # time each variant for at least this long
+FREQ = 4.0  # Hz, as benchmarks/throughput.py
+
+
+@contextlib.contextmanager
+def _variant(name: str):
+    """Temporarily switch the solver to a variant (module attributes, restored)."""
+    saved = ranges.SOLVER_UNROLL, ranges._flat_operands
+    try:
+        if name == "loop":
+            ranges.SOLVER_UNROLL = False
+        elif name == "unflat":
+            ranges._flat_operands = lambda shape, *ops: jax.lax.optimization_barrier(
+                jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), ops))
+        yield
+    finally:
+        ranges.SOLVER_UNROLL, ranges._flat_operands = saved
+
+
+def measure(name: str, states, batch: int, dtype) -> dict:
+    dt = 1.0 / FREQ
+    limits = js.JointLimits.iiwa7(dt).astype(dtype)
+    reps = -(-batch // len(states[0]))
+    p, v, a = (jnp.asarray(np.tile(x, (reps, 1))[:batch], dtype) for x in states)
+    with _variant(name):
+        fn = jax.jit(lambda p, v, a: js.safe_acceleration_range(limits, dtype(dt), p, v, a))
+        start = time.perf_counter()
+        compiled = fn.lower(p, v, a).compile()
+        compile_s = time.perf_counter() - start
+    text = compiled.as_text()
+    jax.block_until_ready(compiled(p, v, a))
+    calls, start = 0, time.perf_counter()
+    while True:
+        jax.block_until_ready(compiled(p, v, a))
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= MIN_SECONDS and calls >= 3:
+            break
+    row = {"variant": name, "batch": batch, "dtype": np.dtype(dtype).name,
+           "compile_s": compile_s, "fused_kernels": len(re.findall(r"kind=k\w+", text)),
+           "hlo_chars": len(text), "joint_evals_per_s": calls * batch * 7 / elapsed}
+    print(row, flush=True)
+    return row
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch", type=int, default=4096)
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    parser.add_argument("--variants", default="default,loop,unflat")
+    parser.add_argument("--tag", default=None)
+    args = parser.parse_args(argv)
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    info = machine()
+    states = reachable_states(FREQ, min(args.batch, 65536))
+    dtype = np.dtype(args.dtype).type
+    rows = [measure(v, states, args.batch, dtype) for v in args.variants.split(",")]
+    lines = [f"# How safe_acceleration_range compiles ({FREQ:g} Hz iiwa states)", "",
+             f"Machine: {info}", "",
+             "| variant | batch x 7 | dtype | compile s | fused kernels | HLO chars "
+             "| joint evals/s |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['variant']} | {r['batch']} x 7 | {r['dtype']} | {r['compile_s']:.1f} "
+              f"| {r['fused_kernels']} | {r['hlo_chars']} | {r['joint_evals_per_s']:.3e} |"
+              for r in rows]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    tag = args.tag or info["platform"]
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"kernels_{tag}.md").write_text(text)
+    (RESULTS / f"kernels_{tag}.json").write_text(json.dumps({"machine": info, "rows": rows},
+                                                            indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
