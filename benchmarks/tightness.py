@@ -37,6 +37,16 @@ import jaxsafe as js  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 MIN_EXACT_WIDTH = 1e-6  # rad/s^2: states with a (near) point range are not rated
+# The oracle's ends are an outer bound, wider by what a violation of ``tol`` of
+# the span allows (its docstring). Pressed against a position limit at full
+# braking, that slack alone gives widths of 3e-6 to 4e-4 rad/s^2 on a point
+# range (20 and 120 Hz). Below SLACK_CHECK_WIDTH the state is re-solved at
+# ORACLE_TOL / SLACK_CHECK_FACTOR: a width that shrinks by more than half that
+# factor (or an oracle that needed its recovery slack, i.e. the state has no
+# slack at all) came from the tolerance, and the state is counted as a point.
+ORACLE_TOL = 1e-9
+SLACK_CHECK_WIDTH = 1e-2  # rad/s^2
+SLACK_CHECK_FACTOR = 100.0
 
 
 def sample_states(freq: float, n: int, seed: int):
@@ -57,25 +67,40 @@ def sample_states(freq: float, n: int, seed: int):
                      float(tr.acc[tt, bb, jj])) for tt, bb, jj in zip(t, b, j)]
 
 
+def _oracle_point(lim: dict, dt: float, p, v, a, exact) -> bool:
+    """True if the exact range is a point: the oracle's width ``exact`` (an
+    :class:`ExactRange`) at this state is its own tolerance (see above)."""
+    width = exact.hi - exact.lo
+    if not np.isfinite(width) or width < MIN_EXACT_WIDTH:
+        return True
+    if width >= SLACK_CHECK_WIDTH:
+        return False
+    if exact.slack > 0.5 * ORACLE_TOL:  # needed recovery slack: none at all
+        return True
+    fine = exact_range(lim, dt, p, v, a, tol=ORACLE_TOL / SLACK_CHECK_FACTOR)
+    return fine[1] - fine[0] < width * 2.0 / SLACK_CHECK_FACTOR
+
+
 def rate(freq: float, n: int, seed: int = 0) -> dict:
     dt = 1.0 / freq
     limits, states = sample_states(freq, n, seed)
-    ratios, outside, failed = [], 0.0, 0
+    ratios, outside, failed, points = [], 0.0, 0, 0
     for j, p, v, a in states:
         lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
         try:
-            lo_x, hi_x = exact_range(lim, dt, p, v, a)
+            exact = exact_range(lim, dt, p, v, a, tol=ORACLE_TOL, return_sequence=True)
+            if _oracle_point(lim, dt, p, v, a, exact):
+                points += 1
+                continue
         except ExactRangeError:  # the LP solver gave up on this state
             failed += 1
             continue
-        if not np.isfinite(lo_x) or hi_x - lo_x < MIN_EXACT_WIDTH:
-            continue
         lo, hi = (float(x[j]) for x in js.safe_acceleration_range(
             limits, dt, np.full(7, p), np.full(7, v), np.full(7, a)))
-        ratios.append((hi - lo) / (hi_x - lo_x))
-        outside = max(outside, hi - hi_x, lo_x - lo)
+        ratios.append((hi - lo) / (exact.hi - exact.lo))
+        outside = max(outside, hi - exact.hi, exact.lo - lo)
     r = np.asarray(ratios)
-    return {"freq": freq, "rated": int(r.size), "oracle_failed": failed,
+    return {"freq": freq, "rated": int(r.size), "oracle_failed": failed, "points": points,
             "median": float(np.median(r)),
             "p10": float(np.percentile(r, 10)), "min": float(r.min()),
             "max_outside_exact": float(outside)}
@@ -97,11 +122,13 @@ def main(argv=None) -> int:
         print(rows[-1], flush=True)
     lines = ["# Tightness: jaxsafe range width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
-             "| freq Hz | rated | oracle failed | median | p10 | min "
+             "Not rated: states whose exact range is a point (the oracle's width there is",
+             "its own tolerance; see SLACK_CHECK_WIDTH), and states the oracle failed on.", "",
+             "| freq Hz | rated | point | oracle failed | median | p10 | min "
              "| max outside exact (rad/s^2) |",
-             "|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['freq']:g} | {r['rated']} | {r['oracle_failed']} | "
+        lines.append(f"| {r['freq']:g} | {r['rated']} | {r['points']} | {r['oracle_failed']} | "
                      f"{r['median']:.4f} | {r['p10']:.4f} | "
                      f"{r['min']:.4f} | {r['max_outside_exact']:.2e} |")
     text = "\n".join(lines) + "\n"
