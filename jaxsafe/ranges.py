@@ -604,6 +604,16 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
       follows the state (float32 or float64); ``status`` is int32.
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
+    return _range_with_status(limits, dt, pos, vel, acc)
+
+
+# Jitted once per input signature, so that a call outside jit (eager, or under
+# a bare vmap) is one cached program instead of thousands of ops dispatched one
+# by one: eager calls took 6-10 s each, and a bare vmap 230-270 s (a compile
+# for each batched jnp helper) on the 2-core CPU. Inside a caller's jit it is
+# inlined, so the program is the same.
+@jax.jit
+def _range_with_status(limits: JointLimits, dt, pos, vel, acc):
     dtype = _float_dtype(pos, vel, acc)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
