@@ -28,13 +28,12 @@ add_cpu_fusion_flag()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from throughput import machine, reachable_states  # noqa: E402
+from throughput import calls_per_second, machine, reachable_states  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
 from jaxsafe import ranges  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
-MIN_SECONDS = 0.5  # time each variant for at least this long
 FREQ = 4.0  # Hz, as benchmarks/throughput.py
 
 
@@ -65,16 +64,10 @@ def measure(name: str, states, batch: int, dtype) -> dict:
         compile_s = time.perf_counter() - start
     text = compiled.as_text()
     jax.block_until_ready(compiled(p, v, a))
-    calls, start = 0, time.perf_counter()
-    while True:
-        jax.block_until_ready(compiled(p, v, a))
-        calls += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= MIN_SECONDS and calls >= 3:
-            break
+    rate = calls_per_second(compiled, p, v, a) * batch * 7
     row = {"variant": name, "batch": batch, "dtype": np.dtype(dtype).name,
            "compile_s": compile_s, "fused_kernels": len(re.findall(r"kind=k\w+", text)),
-           "hlo_chars": len(text), "joint_evals_per_s": calls * batch * 7 / elapsed}
+           "hlo_chars": len(text), "joint_evals_per_s": rate}
     print(row, flush=True)
     return row
 

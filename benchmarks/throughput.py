@@ -86,14 +86,19 @@ def _time_jax(freq: float, states, batch: int, dtype) -> float:
     jax.block_until_ready(fn(p, v, a))  # compile
     print(f"  {batch} x 7 {np.dtype(dtype).name}: compiled and ran once in "
           f"{time.perf_counter() - start:.1f} s", flush=True)
+    return calls_per_second(fn, p, v, a) * batch * 7
+
+
+def calls_per_second(fn, *args) -> float:
+    """Calls per second of ``fn(*args)`` (compiled already): at least 3 calls
+    and MIN_SECONDS, each waited for."""
     calls, start = 0, time.perf_counter()
     while True:
-        jax.block_until_ready(fn(p, v, a))
+        jax.block_until_ready(fn(*args))
         calls += 1
         elapsed = time.perf_counter() - start
         if elapsed >= MIN_SECONDS and calls >= 3:
-            break
-    return calls * batch * 7 / elapsed
+            return calls / elapsed
 
 
 def time_klimits(freq: float, states, n_calls: int = 20000) -> float | None:
