@@ -115,10 +115,13 @@ def _excess(lo, hi, vmin, vmax):
     return jnp.maximum(hi - vmax, vmin - lo) / (vmax - vmin)
 
 
-def _check_step(limits, dt, carry, action):
+def _float64(limits, dt):
+    """The checks' float64 copies of the limits and dt (made once per chunk)."""
+    return jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), limits), dt.astype(jnp.float64)
+
+
+def _check_step(limits, dt, lim64, dt64, carry, action):
     """One decision step of every robot: range, setpoint, exact checks."""
-    lim64 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), limits)
-    dt64 = dt.astype(jnp.float64)
     (p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts = carry
     lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
     a_next = js.action_to_acceleration(action, lo, hi)
@@ -164,7 +167,8 @@ def _summary(carry):
 @jax.jit
 def run_chunk(limits, dt, pos0, acts):
     """Roll out and check; per robot-joint worst violations and counts."""
-    carry, _ = jax.lax.scan(lambda c, act: (_check_step(limits, dt, c, act), None),
+    lim64, dt64 = _float64(limits, dt)
+    carry, _ = jax.lax.scan(lambda c, act: (_check_step(limits, dt, lim64, dt64, c, act), None),
                             _initial_carry(pos0), acts)
     return _summary(carry)
 
@@ -182,7 +186,9 @@ def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int):
         rand = 2.0 * u[:, 0] - 1.0
         bang = jnp.where(u[:, 1] < gen.switch_p, -bang, bang)
         action = jnp.where(gen.mode == 0, rand, jnp.where(gen.mode == 1, bang, gen.const))
-        return (_check_step(limits, dt, carry, action), bang), None
+        return (_check_step(limits, dt, lim64, dt64, carry, action), bang), None
+
+    lim64, dt64 = _float64(limits, dt)
 
     (carry, _), _ = jax.lax.scan(body, (_initial_carry(pos0), jnp.ones_like(pos0)),
                                  jnp.arange(steps))
