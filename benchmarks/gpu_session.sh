@@ -8,7 +8,7 @@
 # so whatever finished comes back even if a later stage is cut off.
 #
 # Stages: core (throughput + 1e9 float32 joint-step safety campaign),
-# kernels (how the range compiles: fused kernels and speed per solver variant),
+# kernels (how the range compiles: kernels and speed per solver variant),
 # envs (environment throughput), vm20 / vm240 (safe velocity maximization,
 # paper preset, trained and evaluated), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), bop_in_place / bop_on_plate.
@@ -46,15 +46,11 @@ for stage in "$@"; do
          --robots 65536 --steps 1100 --dtype float32 --device-actions --max-seconds 170 --tag gpu
        timeout 150 python3 throughput.py --batches 4194304,1048576 --dtypes float32 --tag gpu) ;;
     kernels)
-      # Then ptxas's register and spill report (-v), and a register cap of 255:
-      # a lead, not a finding, is that XLA:GPU compiles big loop fusions for
-      # occupancy (few registers, 4x unrolled), so that they spill.
-      (cd benchmarks && timeout 200 python3 kernels.py --batch 1048576 --tag gpu
-       XLA_FLAGS="--xla_gpu_ptx_compiler_extra_flags=-v" timeout 150 python3 kernels.py \
-         --batch 1048576 --variants default --tag gpu_ptxas_v 2>&1 | grep -i -E "regist|spill|variant" | tail -40
-       XLA_FLAGS="--xla_gpu_ptx_compiler_extra_flags=--maxrregcount=255" timeout 150 \
-         python3 kernels.py --batch 1048576 --variants default --tag gpu_maxrreg255) ;;
-    envs) timeout 300 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
+      # One Pallas kernel per block of joints (three block sizes) against
+      # XLA's own fusion of the same program.
+      (cd benchmarks && timeout 300 python3 kernels.py --batch 1048576 \
+         --variants pallas,pallas_b128_w4,pallas_b1024_w8,xla --tag gpu) ;;
+    envs) timeout 250 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
     soft|hard)

@@ -2,14 +2,15 @@
 
 ``python benchmarks/kernels.py [--batch 1048576] [--dtype float32] [--tag T]``
 
-For the default solver and two variants (the bracketing loop not unrolled;
-operands kept at their broadcast shape instead of flattened), prints and
+For solver variants (see ``_variant``: fused by XLA, its loop not unrolled,
+one Pallas kernel per block of joints at several block sizes), prints and
 writes ``benchmarks/results/kernels_<tag>.json`` and ``.md``: compile time,
-the number of fused kernels in the optimized program (``kind=k...`` fusions,
-loop bodies included), the size of the optimized HLO text, and joint
+the number of kernels in the optimized program (XLA fusions, loop bodies
+included, and Triton calls), the size of the optimized HLO text, and joint
 evaluations per second. On an accelerator it tells a fused solve (a handful
 of kernels) from one that XLA split into many, each streaming its
-intermediates through memory; the CPU run beside it is the peer.
+intermediates through memory; the CPU run beside it is the peer (there the
+Pallas variants run in Pallas' interpreter).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np  # noqa: E402
 from throughput import calls_per_second, machine, reachable_states  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
-from jaxsafe import ranges  # noqa: E402
+from jaxsafe import blockwise, ranges  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 FREQ = 4.0  # Hz, as benchmarks/throughput.py
@@ -39,17 +40,46 @@ FREQ = 4.0  # Hz, as benchmarks/throughput.py
 
 @contextlib.contextmanager
 def _variant(name: str):
-    """Temporarily switch the solver to a variant (module attributes, restored)."""
-    saved = ranges.SOLVER_UNROLL, ranges._flat_operands
+    """Temporarily switch the solver to a variant (module attributes, restored).
+
+    ``default`` (as configured), ``xla`` (fused by XLA), ``loop`` (xla, the
+    bracketing loop not unrolled), ``unflat`` (xla, operands at their broadcast
+    shape), ``pallas`` (one Pallas kernel) and ``pallas_b<B>_w<W>`` (blocks of
+    B elements, W warps).
+    """
+    # The choice is read when a function is traced; jit caches its traces
+    # (ranges._range_with_status is jitted), so each switch clears them.
+    jax.clear_caches()
+    saved = (ranges.SOLVER_UNROLL, ranges._flat_operands, ranges.SOLVER_KERNEL,
+             blockwise.BLOCK, blockwise.NUM_WARPS)
     try:
+        if name in ("xla", "loop", "unflat"):
+            ranges.SOLVER_KERNEL = "xla"
         if name == "loop":
             ranges.SOLVER_UNROLL = False
         elif name == "unflat":
             ranges._flat_operands = lambda shape, *ops: jax.lax.optimization_barrier(
                 jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), ops))
+        elif name.startswith("pallas"):
+            ranges.SOLVER_KERNEL = "pallas" if jax.default_backend() == "gpu" else "interpret"
+            match = re.fullmatch(r"pallas(?:_b(\d+)_w(\d+))?", name)
+            if match is None:
+                raise ValueError(f"unknown variant {name!r}")
+            if match.group(1):
+                blockwise.BLOCK, blockwise.NUM_WARPS = int(match.group(1)), int(match.group(2))
+        elif name not in ("default", "xla"):
+            raise ValueError(f"unknown variant {name!r}")
         yield
     finally:
-        ranges.SOLVER_UNROLL, ranges._flat_operands = saved
+        (ranges.SOLVER_UNROLL, ranges._flat_operands, ranges.SOLVER_KERNEL,
+         blockwise.BLOCK, blockwise.NUM_WARPS) = saved
+        jax.clear_caches()
+
+
+def _kernel_count(hlo_text: str) -> int:
+    """Fusions (``kind=k...``, loop bodies included) and Triton custom calls."""
+    return (len(re.findall(r"kind=k\w+", hlo_text))
+            + len(re.findall(r'custom_call_target="[^"]*triton', hlo_text)))
 
 
 def measure(name: str, states, batch: int, dtype) -> dict:
@@ -66,7 +96,7 @@ def measure(name: str, states, batch: int, dtype) -> dict:
     jax.block_until_ready(compiled(p, v, a))
     rate = calls_per_second(compiled, p, v, a) * batch * 7
     row = {"variant": name, "batch": batch, "dtype": np.dtype(dtype).name,
-           "compile_s": compile_s, "fused_kernels": len(re.findall(r"kind=k\w+", text)),
+           "compile_s": compile_s, "fused_kernels": _kernel_count(text),
            "hlo_chars": len(text), "joint_evals_per_s": rate}
     print(row, flush=True)
     return row
@@ -77,7 +107,7 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batch", type=int, default=4096)
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
-    parser.add_argument("--variants", default="default,loop,unflat")
+    parser.add_argument("--variants", default="xla,loop,pallas")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
     if args.dtype == "float64":

@@ -54,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsafe._generated import kinematics as gen
+from jaxsafe.blockwise import blockwise
 from jaxsafe.kinematics import interval_extrema, safe_sqrt, step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
 
@@ -91,7 +92,7 @@ class Status:
 # alternate) inside [bottom, closed-form cap]. Bisection alone guarantees 2^-6 of
 # that bracket after 12; the Illinois steps converge superlinearly where the residual
 # is smooth (benchmarks/tightness.py measures what is left).
-SOLVER_ITERATIONS = 12
+SOLVER_ITERATIONS = 12  # even: pairs of a bisection and an Illinois step
 
 # The iterations are unrolled, so that XLA can fuse each side's whole solve
 # (closed-form cap, residuals, bracketing) into one elementwise kernel with no
@@ -102,6 +103,15 @@ SOLVER_ITERATIONS = 12
 # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
 # for each output, 3x the work (benchmarks/throughput.py measures the result).
 SOLVER_UNROLL = True
+
+# Where each side's solve runs: "xla" (the elementwise program above, fused by
+# XLA), "pallas" (the same program as one Pallas kernel per block of joints,
+# :mod:`jaxsafe.blockwise`), "interpret" (that kernel in Pallas' interpreter,
+# for tests on any backend), or "auto": "pallas" when lowered for a CUDA GPU,
+# "xla" elsewhere. XLA:GPU split the fused solve into many kernels that stream
+# their intermediates through memory (benchmarks/kernels.py, variant xla); the
+# kernel keeps them in registers.
+SOLVER_KERNEL = "auto"
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
@@ -448,7 +458,42 @@ def _accepted_upper_bound(side: _Side, dt, pos, vel, acc, tol):
 
 
 def _solve(side: _Side, dt, pos, vel, acc):
-    """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom."""
+    """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom.
+
+    Operands are 1-D arrays of one length (see :func:`_flat_operands`); where
+    the solve runs is :data:`SOLVER_KERNEL`.
+    """
+    kernel = SOLVER_KERNEL
+    if kernel == "xla":
+        return _solve_elementwise(side, dt, pos, vel, acc, unroll=SOLVER_UNROLL)
+    if kernel in ("pallas", "interpret"):
+        return _solve_blockwise(side, dt, pos, vel, acc, interpret=kernel == "interpret")
+    if kernel != "auto":
+        raise ValueError(f"SOLVER_KERNEL must be auto, xla, pallas or interpret, got {kernel!r}")
+    return jax.lax.platform_dependent(
+        side, dt, pos, vel, acc,
+        default=lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL),
+        cuda=lambda *a: _solve_blockwise(*a, interpret=False))
+
+
+def _solve_blockwise(side: _Side, dt, pos, vel, acc, interpret: bool):
+    """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1)."""
+    dtype = pos.dtype
+
+    def fn(*ops):
+        fields, (dt_, pos_, vel_, acc_) = ops[:len(side)], ops[len(side):]
+        s = _Side(*fields)._replace(p_finite=fields[1] > 0.5)
+        x, _, case = _solve_elementwise(s, dt_, pos_, vel_, acc_, unroll=False)
+        return x, case
+
+    fields = side._replace(p_finite=side.p_finite.astype(dtype))
+    x, case = blockwise(fn, (*fields, dt, pos, vel, acc), (dtype, jnp.int32),
+                        interpret=interpret)
+    return x, case == 2, case
+
+
+def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
+    """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled."""
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
     flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
     bottom, top = _bounds(side, acc)
@@ -483,13 +528,12 @@ def _solve(side: _Side, dt, pos, vel, acc):
 
     g_bot, g_cap = r_bot - level, g(cap)
 
-    def body(k, carry):
+    def iterate(carry, secant_step: bool):
         xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
-        # Odd iterations: Illinois (regula falsi); even ones: bisection, so the
-        # bracket at least halves every two iterations even where the residual
-        # is flat or kinked.
-        secant = xh - gh * (xh - xl) / (gh - gl)
-        x = jnp.clip(jnp.where(k % 2 == 1, secant, 0.5 * (xl + xh)), xl, xh)
+        if secant_step:  # Illinois (regula falsi)
+            x = jnp.clip(xh - gh * (xh - xl) / (gh - gl), xl, xh)
+        else:
+            x = 0.5 * (xl + xh)
         gx = g(x)
         ok = gx <= 0
         # Illinois: halve the weight of an end that was kept twice in a row.
@@ -498,6 +542,11 @@ def _solve(side: _Side, dt, pos, vel, acc):
         return (jnp.where(ok, x, xl), jnp.where(ok, gx, gl_new),
                 jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
                 jnp.where(ok, 1, -1).astype(jnp.int32))
+
+    def body(_, carry):
+        # A bisection, then an Illinois step: the bracket at least halves
+        # every two iterations even where the residual is flat or kinked.
+        return iterate(iterate(carry, secant_step=False), secant_step=True)
 
     # The bracket starts at the certificate tail where it is accepted (as it
     # is by construction): the accepted setpoints can be a sliver far from the
@@ -513,13 +562,13 @@ def _solve(side: _Side, dt, pos, vel, acc):
     gl0 = jnp.where(bracketed, g0, -1.0)
     gh0 = jnp.where(bracketed, g_cap, 1.0)
     carry = (x0, gl0, cap, gh0, jnp.zeros(bottom.shape, jnp.int32))
-    xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS, body, carry, unroll=SOLVER_UNROLL)[0]
+    xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS // 2, body, carry, unroll=unroll)[0]
     # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
     # below the top is a root of the residual (case 0, implicit gradient).
     # Flag only beyond tol past the untightened limits (LIMIT_MARGIN).
     infeasible = r_bot > flag_tol
     cap_ok = g_cap <= 0
-    case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0))
+    case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0)).astype(jnp.int32)
     x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, jnp.where(cap_ok, cap, xl)))
     return x, infeasible, case
 

@@ -1,0 +1,112 @@
+"""The solve as one Pallas kernel (jaxsafe.blockwise): same ranges, status and
+gradients as XLA's fusion of it, batching folded into the element axis, and a
+kernel that lowers to Triton for CUDA GPUs (checked here without a GPU)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import actions, random_limits
+
+import jaxsafe as js
+from jaxsafe import blockwise, ranges
+
+
+@pytest.fixture
+def kernel(monkeypatch):
+    """Set ranges.SOLVER_KERNEL; jit caches traces, so clear them around it."""
+
+    def use(name):
+        jax.clear_caches()
+        monkeypatch.setattr(ranges, "SOLVER_KERNEL", name)
+
+    yield use
+    jax.clear_caches()
+
+
+def _states(dtype, freq=4.0, steps=30, robots=24):
+    dt = 1.0 / freq
+    limits = random_limits(seed=7, n=7, dt=dt)
+    z = jnp.zeros((robots, 7))
+    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(
+        actions("random", 5, steps, (robots, 7)))
+    flat = lambda x: jnp.asarray(x[:-1].reshape(-1, 7), dtype)
+    return limits.astype(dtype), dtype(dt), flat(tr.pos), flat(tr.vel), flat(tr.acc)
+
+
+def _range(limits, dt, p, v, a):
+    return jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
+        limits, dt, p, v, a))(p, v, a)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_kernel_gives_the_same_ranges_and_status(kernel, dtype):
+    limits, dt, p, v, a = _states(dtype)
+    kernel("xla")
+    ref = _range(limits, dt, p, v, a)
+    kernel("interpret")
+    got = _range(limits, dt, p, v, a)
+    # Same operations on the same values; allow a few ulps of the acceleration
+    # scale for a different contraction of multiply-adds, nothing more.
+    scale = float(np.max(np.abs(np.asarray(limits.acc_max))))
+    atol = 8 * float(np.finfo(dtype).eps) * scale
+    for r, g in zip(ref[:2], got[:2]):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=0, atol=atol)
+    np.testing.assert_array_equal(np.asarray(got[2]), np.asarray(ref[2]))
+    assert np.all(np.asarray(got[0]) <= np.asarray(got[1]))
+
+
+def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
+    limits, dt, p, v, a = _states(np.float64)
+    kernel("interpret")
+    f = jax.vmap(lambda p, v, a: js.safe_acceleration_range(limits, dt, p, v, a))
+    text = str(jax.make_jaxpr(f)(p, v, a))
+    # One kernel per side, each over all batch x 7 elements (grid is 1-D).
+    assert text.count("pallas_call") == 2
+    lo, hi = jax.jit(f)(p, v, a)
+    kernel("xla")
+    ref_lo, ref_hi = _range(limits, dt, p, v, a)[:2]
+    np.testing.assert_allclose(np.asarray(lo), np.asarray(ref_lo), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
+
+
+def test_gradients_through_the_kernel_match(kernel):
+    limits, dt, p, v, a = _states(np.float64, steps=10, robots=4)
+
+    def grads():
+        return jax.jit(jax.grad(lambda p, v, a: sum(
+            e.sum() for e in js.safe_acceleration_range(limits, dt, p, v, a)),
+            argnums=(0, 1, 2)))(p, v, a)
+
+    kernel("xla")
+    ref = grads()
+    kernel("interpret")
+    got = grads()
+    for r, g in zip(ref, got):
+        assert np.isfinite(np.asarray(g)).all()
+        np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [1, 7, 257])
+def test_blockwise_pads_and_drops_the_last_block(n):
+    x = jnp.arange(n, dtype=jnp.float32)
+    y, k = blockwise.blockwise(lambda x: (2.0 * x, (x > 3).astype(jnp.int32)), (x,),
+                               (jnp.float32, jnp.int32), block=128, interpret=True)
+    np.testing.assert_array_equal(np.asarray(y), 2.0 * np.arange(n))
+    np.testing.assert_array_equal(np.asarray(k), (np.arange(n) > 3).astype(np.int32))
+
+
+def test_blockwise_rejects_operands_of_different_lengths():
+    with pytest.raises(ValueError, match="shape"):
+        blockwise.blockwise(lambda x, y: (x + y,), (jnp.zeros(4), jnp.zeros(5)),
+                            (jnp.float32,), interpret=True)
+
+
+def test_kernel_lowers_to_triton_for_cuda(kernel):
+    """Every operation of the solve has a Triton lowering (no GPU needed)."""
+    limits = js.JointLimits.iiwa7(0.05).astype(np.float32)
+    p = jnp.zeros((64, 7), jnp.float32)
+    kernel("pallas")
+    f = jax.jit(lambda p: js.safe_acceleration_range(limits, np.float32(0.05), p, p, p))
+    text = f.trace(p).lower(lowering_platforms=("cuda",)).as_text()
+    assert "triton" in text
