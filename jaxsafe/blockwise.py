@@ -13,7 +13,7 @@ it runs in Pallas' interpreter (the same jaxpr, evaluated by XLA).
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
