@@ -9,6 +9,13 @@ for jaxlib versions in :data:`FLAG_VERSIONS`, and only if ``XLA_FLAGS`` does not
 mention it already. Nothing here imports jax; XLA reads ``XLA_FLAGS`` when
 its first backend starts, so call it before the first computation (importing
 jax or jaxsafe does not start one). Used by the tests, benchmarks and train.
+
+On CPUs with AVX-512 it also adds :data:`VECTOR_FLAG`: XLA:CPU prefers
+256-bit vectors by default (older Intel chips clock down on 512-bit ones);
+on this project's 2-core AVX-512 machine 512-bit vectors made the float32
+range solve 1.2x faster (2.7e6 against 3.3e6 joint evaluations per second at
+4096 x 7, ``benchmarks/kernels.py --variants xla``, two runs each) and float64
+no slower. Same versions only, so that an XLA without it never sees it.
 """
 
 from __future__ import annotations
@@ -16,9 +23,10 @@ from __future__ import annotations
 import importlib.metadata
 import os
 
-__all__ = ["add_cpu_fusion_flag", "FLAG", "FLAG_VERSIONS"]
+__all__ = ["add_cpu_fusion_flag", "FLAG", "FLAG_VERSIONS", "VECTOR_FLAG"]
 
 FLAG = "--xla_cpu_use_fusion_emitters=false"
+VECTOR_FLAG = "--xla_cpu_prefer_vector_width=512"
 # (major, minor) of the jaxlib releases whose XLA has the flag and needs it.
 FLAG_VERSIONS = ((0, 7), (0, 11))  # from 0.7 inclusive to 0.11 exclusive
 
@@ -31,13 +39,25 @@ def _jaxlib_version() -> tuple[int, int] | None:
         return None
 
 
+def _has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return " avx512f " in f.read().replace("\n", " ")
+    except OSError:
+        return False
+
+
 def add_cpu_fusion_flag(extra: str = "") -> str:
-    """Append :data:`FLAG` (where it applies) and ``extra`` to ``XLA_FLAGS``; return it."""
+    """Append :data:`FLAG` and :data:`VECTOR_FLAG` (where they apply) and
+    ``extra`` to ``XLA_FLAGS``; return it."""
     flags = os.environ.get("XLA_FLAGS", "")
     version = _jaxlib_version()
     lo, hi = FLAG_VERSIONS
-    if "xla_cpu_use_fusion_emitters" not in flags and version is not None and lo <= version < hi:
+    known = version is not None and lo <= version < hi
+    if "xla_cpu_use_fusion_emitters" not in flags and known:
         flags = f"{flags} {FLAG}"
+    if "xla_cpu_prefer_vector_width" not in flags and known and _has_avx512():
+        flags = f"{flags} {VECTOR_FLAG}"
     if extra and extra.split("=")[0] not in flags:
         flags = f"{flags} {extra}"
     os.environ["XLA_FLAGS"] = flags.strip()

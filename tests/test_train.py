@@ -316,5 +316,11 @@ def test_cpu_fusion_flag_only_where_xla_knows_it(monkeypatch):
         assert (xla_flags.FLAG in flags) is expected
         assert flags.count("xla_force_host_platform_device_count") == 1  # not repeated
     monkeypatch.setattr(xla_flags, "_jaxlib_version", lambda: (0, 10))
+    monkeypatch.setattr(xla_flags, "_has_avx512", lambda: False)
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
     assert xla_flags.add_cpu_fusion_flag() == "--xla_cpu_use_fusion_emitters=true"
+    # The vector width only with AVX-512, and never over the user's own choice.
+    monkeypatch.setattr(xla_flags, "_has_avx512", lambda: True)
+    assert xla_flags.VECTOR_FLAG in xla_flags.add_cpu_fusion_flag()
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_prefer_vector_width=256")
+    assert xla_flags.VECTOR_FLAG not in xla_flags.add_cpu_fusion_flag()
