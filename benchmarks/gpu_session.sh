@@ -48,8 +48,8 @@ for stage in "$@"; do
     kernels)
       # One Pallas kernel per block of joints (three block sizes) against
       # XLA's own fusion of the same program.
-      (cd benchmarks && timeout 300 python3 kernels.py --batch 1048576 \
-         --variants pallas,pallas_b128_w4,pallas_b1024_w8,xla --tag gpu) ;;
+      (cd benchmarks && timeout 240 python3 kernels.py --batch 1048576 \
+         --variants pallas,pallas_b128_w4,pallas_b512_w8,xla --tag gpu) ;;
     envs) timeout 250 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
