@@ -9,7 +9,7 @@
 #
 # Stages: core (throughput + 1e9 float32 joint-step safety campaign),
 # kernels (how the range compiles: kernels and speed per solver variant),
-# envs (environment throughput), vm20 / vm240 (safe velocity maximization,
+# envs (environment throughput; bopenv: ball on plate alone), vm20 / vm240 (safe velocity maximization,
 # paper preset, trained and evaluated), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), bop_in_place / bop_on_plate.
 set -u
@@ -51,6 +51,8 @@ for stage in "$@"; do
       (cd benchmarks && timeout 240 python3 kernels.py --batch 1048576 \
          --variants pallas,pallas_b128_w4,pallas_b512_w8,xla --tag gpu) ;;
     envs) timeout 250 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
+    bopenv) timeout 110 python3 -X faulthandler benchmarks/env_throughput.py \
+      --tasks ball_on_plate --envs 2048,8192 --tag gpu_bop ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
     soft|hard)
