@@ -102,11 +102,12 @@ def test_blockwise_rejects_operands_of_different_lengths():
                             (jnp.float32,), interpret=True)
 
 
-def test_kernel_lowers_to_triton_for_cuda(kernel):
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_kernel_lowers_to_triton_for_cuda(kernel, dtype):
     """Every operation of the solve has a Triton lowering (no GPU needed)."""
-    limits = js.JointLimits.iiwa7(0.05).astype(np.float32)
-    p = jnp.zeros((64, 7), jnp.float32)
+    limits = js.JointLimits.iiwa7(0.05).astype(dtype)
+    p = jnp.zeros((64, 7), dtype)
     kernel("pallas")
-    f = jax.jit(lambda p: js.safe_acceleration_range(limits, np.float32(0.05), p, p, p))
+    f = jax.jit(lambda p: js.safe_acceleration_range(limits, dtype(0.05), p, p, p))
     text = f.trace(p).lower(lowering_platforms=("cuda",)).as_text()
     assert "triton" in text
