@@ -51,7 +51,9 @@ for stage in "$@"; do
       (cd benchmarks && timeout 240 python3 kernels.py --batch 1048576 \
          --variants pallas,pallas_b128_w4,pallas_b512_w8,xla --tag gpu) ;;
     envs) timeout 250 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
-    bopenv) timeout 110 python3 -X faulthandler benchmarks/env_throughput.py \
+    # Ball on plate alone: in session 7 the envs stage's 250 s ran out while
+    # it compiled (velocity rows took 3 min), with no row written.
+    bopenv) timeout 240 python3 -X faulthandler benchmarks/env_throughput.py \
       --tasks ball_on_plate --envs 2048,8192 --tag gpu_bop ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
