@@ -376,11 +376,12 @@ class _Problem:
     # -- solve ------------------------------------------------------------------
     def _solve(self, c, bounds, options, method="highs"):
         A, b = self._A_ub()
-        res = scipy.optimize.linprog(c, A_ub=A, b_ub=b, A_eq=self.A_eq, b_eq=self.b_eq,
-                                     bounds=bounds, method=method, options=options)
-        if res.status not in (0, 2):
-            raise ExactRangeError(f"linprog failed: status {res.status}: {res.message}")
-        return res
+        for opts in _lp_retries(options):
+            res = scipy.optimize.linprog(c, A_ub=A, b_ub=b, A_eq=self.A_eq, b_eq=self.b_eq,
+                                         bounds=bounds, method=method, options=opts)
+            if res.status in (0, 2):
+                return res
+        raise ExactRangeError(f"linprog failed: status {res.status}: {res.message}")
 
     def optimise(self, p0, v0, a0, sense, max_rounds, options):
         """Max (sense=-1) or min (sense=+1) of ``a_1``; returns (z, x, rounds, worst) or None.
@@ -441,6 +442,22 @@ class _Problem:
 
 
 _LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+
+
+def _lp_retries(options: dict) -> list[dict]:
+    """``options``, then without presolve, then also at 1e-9 feasibility.
+
+    On 1 Hz horizons HiGHS ended 14 of 60 tightness states with model status
+    "Unknown" (linprog status 4); without presolve, or at a 1e-9 feasibility
+    tolerance, it solved 11 of them, and where several settings solved a
+    state the ranges agreed to 1e-9 rad/s^2. The looser LP tolerance does not
+    loosen the oracle: every solution it returns must still pass the exact
+    continuous-time check of the cutting planes (worst excess <= tol / 2).
+    """
+    no_presolve = {**options, "presolve": False}
+    looser = {**no_presolve, "primal_feasibility_tolerance": 1e-9,
+              "dual_feasibility_tolerance": 1e-9}
+    return [options, no_presolve, looser]
 
 
 class ExactRange(NamedTuple):
