@@ -2,13 +2,15 @@
 
 XLA fuses an elementwise program into kernels by heuristics. For the safe
 range solve (a few thousand elementwise operations per joint, with heavy
-reuse of intermediates) XLA:CPU keeps it in about a dozen kernels, but
-XLA:GPU split it into many, each writing its intermediates to memory
-(``benchmarks/kernels.py`` counts them; ``benchmarks/results/``). Here the
-whole function runs inside one kernel per block of elements: every
-intermediate stays in registers, and memory sees only the operands and the
-results. On GPU the kernel is compiled by Triton; elsewhere, and in the tests,
-it runs in Pallas' interpreter (the same jaxpr, evaluated by XLA).
+reuse of intermediates) XLA:GPU's fusion ran 22x slower than this kernel on
+an H200 (``benchmarks/kernels.py``, ``benchmarks/results/kernels_gpu.md``):
+a similar number of kernels (17 against 20), but an optimized program 5.5x
+larger, which points at intermediates recomputed in each fusion that uses
+them. Here the whole function runs inside one kernel per block of elements:
+intermediates live in registers (or the thread's spill stack), never in
+arrays in global memory, and memory sees only the operands and the results.
+On GPU the kernel is compiled by Triton; elsewhere, and in the tests, it runs
+in Pallas' interpreter (the same jaxpr, evaluated by XLA).
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ from jax.experimental import pallas as pl
 
 __all__ = ["blockwise"]
 
-# Elements per kernel program, and warps per program on GPU (Triton). 256 over
-# 4 warps is 2 elements per thread: a long program needs many registers per
-# element, so few elements per thread keep it from spilling. Tuned by
-# benchmarks/kernels.py on the card (variants pallas_b*).
+# Defaults for elements per kernel program, and warps per program on GPU
+# (Triton), read at each call (benchmarks/kernels.py varies them, variants
+# pallas_b*). 256 over 4 warps is 2 elements per thread: a long program needs
+# many registers per element, and few elements per thread keep it from
+# spilling. Not tuned yet: the session-7 GPU run of the variants measured
+# this default three times (they were read once, at definition).
 BLOCK = 256
 NUM_WARPS = 4
 
@@ -36,8 +40,8 @@ def _compiler_params(num_warps: int):
 
 
 def blockwise(fn: Callable[..., Sequence[jnp.ndarray]], operands: Sequence[jnp.ndarray],
-              out_dtypes: Sequence, *, block: int = BLOCK, num_warps: int = NUM_WARPS,
-              interpret: bool = False) -> list[jnp.ndarray]:
+              out_dtypes: Sequence, *, block: int | None = None,
+              num_warps: int | None = None, interpret: bool = False) -> list[jnp.ndarray]:
     """``fn(*operands)`` computed block by block in one kernel.
 
     Args:
@@ -46,14 +50,22 @@ def blockwise(fn: Callable[..., Sequence[jnp.ndarray]], operands: Sequence[jnp.n
         operations that Pallas lowers; returns one array per ``out_dtypes``.
       operands: 1-D arrays of one length ``n`` (>= 1).
       out_dtypes: dtype of each output.
-      block, num_warps: elements per kernel program, and warps per program on GPU.
+      block, num_warps: elements per kernel program (a power of 2), and warps
+        per program on GPU; ``None``: :data:`BLOCK`, :data:`NUM_WARPS`.
       interpret: run in Pallas' interpreter (any backend).
+
+    Not differentiable (JAX cannot differentiate through the batching rule):
+    a caller that needs derivatives defines them with ``jax.custom_jvp``, as
+    :mod:`jaxsafe.ranges` does.
 
     Returns:
       The outputs of ``fn``, each of shape ``(n,)``. The last block is padded
       with copies of the last element (so that the padding is a valid input
       too) and the padding is dropped.
     """
+    block = BLOCK if block is None else block
+    num_warps = NUM_WARPS if num_warps is None else num_warps
+
     # Under vmap the batch axis folds into the element axis (fn is
     # elementwise), instead of Pallas' own rule: one more grid axis, which
     # for a 7-joint robot per batch element would fill 7 of each block's lanes.

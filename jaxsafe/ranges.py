@@ -47,6 +47,7 @@ function theorem at the root (:func:`jax.custom_jvp`).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -478,11 +479,17 @@ def _solve(side: _Side, dt, pos, vel, acc):
 
 def _solve_blockwise(side: _Side, dt, pos, vel, acc, interpret: bool):
     """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1)."""
+    return _kernel_solve(interpret, side, dt, pos, vel, acc)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _kernel_solve(interpret: bool, side: _Side, dt, pos, vel, acc):
     dtype = pos.dtype
 
     def fn(*ops):
         fields, (dt_, pos_, vel_, acc_) = ops[:len(side)], ops[len(side):]
-        s = _Side(*fields)._replace(p_finite=fields[1] > 0.5)
+        s = _Side(*fields)
+        s = s._replace(p_finite=s.p_finite > 0.5)
         x, _, case = _solve_elementwise(s, dt_, pos_, vel_, acc_, unroll=False)
         return x, case
 
@@ -492,8 +499,21 @@ def _solve_blockwise(side: _Side, dt, pos, vel, acc, interpret: bool):
     return x, case == 2, case
 
 
+@_kernel_solve.defjvp
+def _kernel_solve_jvp(interpret, primals, tangents):
+    # Derivatives of the solve (reached only at second order and beyond: the
+    # first-order tangent of an end comes from _upper_end's rule) are those of
+    # the same program in XLA, so every SOLVER_KERNEL differentiates alike.
+    del interpret
+    return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL), primals, tangents)
+
+
 def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
-    """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled."""
+    """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled
+    (:data:`SOLVER_UNROLL` for XLA; never inside the Pallas kernel, whose
+    Triton lowering keeps a loop and its carry in registers anyway)."""
+    if SOLVER_ITERATIONS % 2:
+        raise ValueError(f"SOLVER_ITERATIONS must be even, got {SOLVER_ITERATIONS}")
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
     flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
     bottom, top = _bounds(side, acc)

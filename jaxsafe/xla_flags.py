@@ -13,9 +13,11 @@ jax or jaxsafe does not start one). Used by the tests, benchmarks and train.
 On CPUs with AVX-512 it also adds :data:`VECTOR_FLAG`: XLA:CPU prefers
 256-bit vectors by default (older Intel chips clock down on 512-bit ones);
 on this project's 2-core AVX-512 machine 512-bit vectors made the float32
-range solve 1.2x faster (2.7e6 against 3.3e6 joint evaluations per second at
+range solve 1.2x faster (3.3e6 against 2.7e6 joint evaluations per second at
 4096 x 7, ``benchmarks/kernels.py --variants xla``, two runs each) and float64
-no slower. Same versions only, so that an XLA without it never sees it.
+no slower. Only in :data:`FLAG_VERSIONS`, the jaxlib releases it was measured
+on (0.10) or shares a flag set with: an XLA that does not know a flag aborts
+on it, so jaxlib 0.11 gets neither until it is checked there.
 """
 
 from __future__ import annotations

@@ -56,13 +56,32 @@ def test_kernel_gives_the_same_ranges_and_status(kernel, dtype):
     assert np.all(np.asarray(got[0]) <= np.asarray(got[1]))
 
 
+def _pallas_calls(jaxpr):
+    """Every pallas_call equation in a (closed) jaxpr, sub-jaxprs in params included."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "pallas_call":
+            found.append(eqn)
+            continue
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                if hasattr(sub, "eqns") or hasattr(getattr(sub, "jaxpr", None), "eqns"):
+                    found += _pallas_calls(sub)
+    return found
+
+
 def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
     limits, dt, p, v, a = _states(np.float64)
     kernel("interpret")
     f = jax.vmap(lambda p, v, a: js.safe_acceleration_range(limits, dt, p, v, a))
-    text = str(jax.make_jaxpr(f)(p, v, a))
-    # One kernel per side, each over all batch x 7 elements (grid is 1-D).
-    assert text.count("pallas_call") == 2
+    calls = _pallas_calls(jax.make_jaxpr(f)(p, v, a))
+    # One kernel per side, each over all batch x 7 elements as one flat axis
+    # (Pallas' own batching rule would give (batch, block) operands instead).
+    padded = -(-p.size // blockwise.BLOCK) * blockwise.BLOCK
+    assert len(calls) == 2
+    for eqn in calls:
+        assert {var.aval.shape for var in eqn.invars} == {(padded,)}
     lo, hi = jax.jit(f)(p, v, a)
     kernel("xla")
     ref_lo, ref_hi = _range(limits, dt, p, v, a)[:2]
@@ -70,7 +89,20 @@ def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
     np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
 
 
-def test_gradients_through_the_kernel_match(kernel):
+def test_second_order_derivatives_trace_with_the_kernel(kernel):
+    """At second order the kernel's own derivative rule (XLA's program) is used:
+    without it, differentiating the batching rule recursed without end, on the
+    CPU too ("auto" traces the CUDA branch). Traced only: compiling a Hessian
+    of the unrolled solve takes minutes."""
+    limits = js.JointLimits.iiwa7(0.1)
+    v, a = jnp.full((1, 7), 0.2), jnp.zeros((1, 7))
+    f = lambda p: js.safe_acceleration_range(limits, 0.1, p, v, a)[1].sum()
+    kernel("auto")
+    traced = jax.jit(jax.jacfwd(jax.grad(f))).trace(jnp.full((1, 7), 0.1))
+    assert traced.out_info.shape == (1, 7, 1, 7)
+
+
+def test_gradients_with_the_kernel_match(kernel):
     limits, dt, p, v, a = _states(np.float64, steps=10, robots=4)
 
     def grads():
