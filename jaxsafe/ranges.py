@@ -109,9 +109,10 @@ SOLVER_UNROLL = True
 # XLA), "pallas" (the same program as one Pallas kernel per block of joints,
 # :mod:`jaxsafe.blockwise`), "interpret" (that kernel in Pallas' interpreter,
 # for tests on any backend), or "auto": "pallas" when lowered for a CUDA GPU,
-# "xla" elsewhere. XLA:GPU split the fused solve into many kernels that stream
-# their intermediates through memory (benchmarks/kernels.py, variant xla); the
-# kernel keeps them in registers.
+# "xla" elsewhere. On an H200 XLA:GPU's fusion of the solve ran 22x slower
+# than the kernel (benchmarks/kernels.py; its program is 5.5x larger, which
+# points at intermediates recomputed across fusions); the kernel keeps them
+# in registers.
 SOLVER_KERNEL = "auto"
 
 # The root finder accepts a candidate only when its worst residual (a violation
