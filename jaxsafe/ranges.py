@@ -469,22 +469,18 @@ def _solve(side: _Side, dt, pos, vel, acc):
     if kernel == "xla":
         return _solve_elementwise(side, dt, pos, vel, acc, unroll=SOLVER_UNROLL)
     if kernel in ("pallas", "interpret"):
-        return _solve_blockwise(side, dt, pos, vel, acc, interpret=kernel == "interpret")
+        return _solve_blockwise(kernel == "interpret", side, dt, pos, vel, acc)
     if kernel != "auto":
         raise ValueError(f"SOLVER_KERNEL must be auto, xla, pallas or interpret, got {kernel!r}")
     return jax.lax.platform_dependent(
         side, dt, pos, vel, acc,
         default=lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL),
-        cuda=lambda *a: _solve_blockwise(*a, interpret=False))
-
-
-def _solve_blockwise(side: _Side, dt, pos, vel, acc, interpret: bool):
-    """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1)."""
-    return _kernel_solve(interpret, side, dt, pos, vel, acc)
+        cuda=lambda *a: _solve_blockwise(False, *a))
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _kernel_solve(interpret: bool, side: _Side, dt, pos, vel, acc):
+def _solve_blockwise(interpret: bool, side: _Side, dt, pos, vel, acc):
+    """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1)."""
     dtype = pos.dtype
 
     def fn(*ops):
@@ -500,8 +496,8 @@ def _kernel_solve(interpret: bool, side: _Side, dt, pos, vel, acc):
     return x, case == 2, case
 
 
-@_kernel_solve.defjvp
-def _kernel_solve_jvp(interpret, primals, tangents):
+@_solve_blockwise.defjvp
+def _solve_blockwise_jvp(interpret, primals, tangents):
     # Derivatives of the solve (reached only at second order and beyond: the
     # first-order tangent of an end comes from _upper_end's rule) are those of
     # the same program in XLA, so every SOLVER_KERNEL differentiates alike.
