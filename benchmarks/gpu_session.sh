@@ -52,9 +52,10 @@ for stage in "$@"; do
          --variants pallas,pallas_b128_w4,pallas_b512_w8,xla --tag gpu) ;;
     envs) timeout 250 python3 benchmarks/env_throughput.py --envs 2048,8192 --tag gpu ;;
     # Ball on plate alone: in session 7 the envs stage's 250 s ran out while
-    # it compiled (velocity rows took 3 min), with no row written.
+    # it compiled (velocity rows took 3 min), with no row written. 8192 first:
+    # the goal is stated there.
     bopenv) timeout 240 python3 -X faulthandler benchmarks/env_throughput.py \
-      --tasks ball_on_plate --envs 2048,8192 --tag gpu_bop ;;
+      --tasks ball_on_plate --envs 8192,2048 --tag gpu_bop ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
     soft|hard)
