@@ -18,6 +18,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import jax
@@ -36,10 +37,18 @@ RUN_TIMEOUT_S = 300  # generous: one compile of brax PPO is ~30 s on the 2-core 
 POLL_S = 0.05
 
 
+# One persistent compilation cache for this module's training subprocesses: the
+# resumed run (and any later one) loads the programs the first run compiled
+# instead of compiling them again (brax PPO's compile dominates a tiny run).
+_COMPILE_CACHE = pathlib.Path(tempfile.mkdtemp(prefix="jaxsafe-test-train-cache-"))
+
+
 def _env(devices: int) -> dict:
     env = os.environ.copy()
     env["XLA_FLAGS"] = (f"--xla_force_host_platform_device_count={devices} "
                         "--xla_cpu_use_fusion_emitters=false")
+    env["JAX_COMPILATION_CACHE_DIR"] = str(_COMPILE_CACHE)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env.pop("JAX_ENABLE_X64", None)
     return env
