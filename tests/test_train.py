@@ -226,6 +226,25 @@ def test_evaluate_writes_tables(run, tmp_path):
     assert json.loads((copy / "evaluation.json").read_text())["step"] == result["step"]
 
 
+def test_wall_clock_budget_stops_after_a_logged_evaluation(run, tmp_path):
+    """--max-seconds stops at the first evaluation past the budget; that
+    evaluation is logged and its parameters are the final ones. (Same programs as
+    the module's run: its compilation cache makes this one quick.)"""
+    from train import checkpoints
+
+    out = tmp_path / "run"
+    done = subprocess.run(_train_cmd(out, "--max-seconds", "1e-6"), env=_env(2),
+                          capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_early"] and 0 < summary["final_step"] < summary["total_steps"]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [0, summary["final_step"]]
+    final = checkpoints.latest(out / "final")
+    assert checkpoints.verify(final)["step"] == summary["final_step"]
+    assert [p.name for p in _complete(out)] == [final.name]
+
+
 def test_reference_is_safe_and_near_the_papers_optimum():
     import jaxsafe as js
     from train.reference import reference_episode

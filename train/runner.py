@@ -157,7 +157,7 @@ class TrainResult:
 
 
 class _StopTraining(Exception):
-    """Raised from brax's ``policy_params_fn`` once the wall-clock budget is spent."""
+    """Raised from brax's ``progress_fn`` once the wall-clock budget is spent."""
 
     def __init__(self, step: int, params: Any):
         super().__init__(step)
@@ -310,11 +310,16 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
         checkpoints.save(ckpt_root, global_step, params, net_config,
                          meta={"wall_s": logger.wall(), "segment": segment})
         last.update(step=global_step, params=params)
-        if budget is not None and logger.wall() > budget and global_step < total:
-            raise _StopTraining(global_step, params)
 
     def progress_fn(step, metrics):
-        logger.log(start_step + int(step), metrics, segment)
+        # brax calls this after the evaluation of the parameters just saved by
+        # policy_params_fn: stopping here keeps that evaluation in metrics.jsonl
+        # (the learning curve's last point and the convergence's final value).
+        global_step = start_step + int(step)
+        logger.log(global_step, metrics, segment)
+        if (budget is not None and step > 0 and logger.wall() > budget
+                and global_step < total):
+            raise _StopTraining(last["step"], last["params"])
 
     install_device_put_replicated()
     seg_start = time.time()
