@@ -317,8 +317,8 @@ def test_config_validation_names_the_field():
 
 
 # The smoke preset must visibly learn (it is the README's main job): measured on
-# the 2-core CPU, the deterministic policy's average velocity rose from 0.29 to
-# 0.76-0.83 in 1.2M steps; the initial policy is at 0.29 and random actions 0.41.
+# the 2-core CPU, the deterministic policy's average velocity rose from 0.30 to
+# 0.855 in 1.2M steps (earlier settings: 0.76-0.83); random actions give 0.41.
 SMOKE_MIN_GAIN = 0.3
 
 

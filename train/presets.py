@@ -94,17 +94,21 @@ class Preset:
         return cls(**data)
 
 
-# Chosen on the 2-core CPU (velocity_max, 20 Hz, safe; brax PPO 1.2M steps):
-# 8 minibatches x 8 passes and lr 3e-3 reached 0.83 average velocity from
-# 0.29; lr 1e-3 0.80; 4 x 4 passes at 400k steps 0.55-0.62.
+# Chosen on the 2-core CPU (velocity_max, 20 Hz, safe; brax PPO): with 512
+# envs, 8 minibatches x 8 passes and lr 3e-3, 1.2M steps reached 0.80 average
+# velocity from 0.29 (lr 1e-3 0.80; 4 x 4 passes at 400k steps 0.55-0.62).
+# Half the envs and minibatches (twice the updates per step) with the paper
+# preset's networks: 0.83 at 420k steps, 0.86 at 840k, 0.869 over 1000
+# evaluation episodes after 2.5M (0.763 before; the preset's own run is in
+# benchmarks/results/paper_tables.md).
 _SMOKE = Preset(
-    description="CPU, kinematic backend, about 3 minutes on 2 cores; must visibly learn",
+    description="CPU, kinematic backend, about 4 minutes on 2 cores; must visibly learn",
     backend="kinematic",
     trajectories=12_000,
     max_seconds=None,
-    num_envs=512,
+    num_envs=256,
     batch_size=256,
-    num_minibatches=8,
+    num_minibatches=4,
     unroll_length=10,
     num_updates_per_batch=8,
     learning_rate=3e-3,
@@ -117,13 +121,13 @@ _SMOKE = Preset(
     horizon_seconds=1.0,
     num_evals=7,
     num_eval_envs=64,
-    policy_hidden=(32, 32),
-    value_hidden=(64, 64),
+    policy_hidden=(64, 64),
+    value_hidden=(128, 128),
 )
 
-# The smoke settings scaled to one GPU: 8x the environments, 4x the
-# minibatch, twice the minibatches (163 840 steps per update, 128 SGD steps),
-# wider networks. The budget is the wall clock: training stops at the first
+# The smoke settings scaled to one GPU: 16x the environments, 4x the
+# minibatch, 4x the minibatches (163 840 steps per update, 128 SGD steps),
+# the same networks. The budget is the wall clock: training stops at the first
 # evaluation after 240 s (compilation included), so that a run ends within
 # ~5 minutes whatever the card's speed; 1M trajectories (1e8 steps at 20 Hz)
 # is only an upper bound. 41 evaluations: one every 1/40 of that bound, for
