@@ -3,11 +3,11 @@
 A preset fixes everything about a run except the task, the decision frequency
 and the action mode, which come from the command line. Two presets:
 
-* ``smoke``: the README's main job. CPU, kinematic backend, small networks,
-  about 3 minutes on a 2-core machine; it must visibly learn (the average
-  normalized velocity of velocity maximization at 20 Hz rises from 0.29, the
-  initial deterministic policy, and 0.43, random actions, to about 0.8), not
-  reach the paper's numbers.
+* ``smoke``: the README's main job. CPU, kinematic backend, about 4 minutes
+  of training on a 2-core machine; it must visibly learn (the average
+  normalized velocity of velocity maximization at 20 Hz rises from 0.30, the
+  initial deterministic policy, and 0.41, random actions, to 0.855 measured;
+  the paper's is 0.880).
 * ``paper``: the settings behind the reported results, for one GPU (H100
   class). Thousands of parallel environments; a wall-clock budget
   (``max_seconds``) stops training at the first evaluation past it, so that a
