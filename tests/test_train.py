@@ -10,6 +10,7 @@ that run folder (copies of it where a test damages it).
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import os
@@ -41,6 +42,7 @@ POLL_S = 0.05
 # resumed run (and any later one) loads the programs the first run compiled
 # instead of compiling them again (brax PPO's compile dominates a tiny run).
 _COMPILE_CACHE = pathlib.Path(tempfile.mkdtemp(prefix="jaxsafe-test-train-cache-"))
+atexit.register(shutil.rmtree, _COMPILE_CACHE, ignore_errors=True)
 
 
 def _env(devices: int) -> dict:
