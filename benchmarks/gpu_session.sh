@@ -11,7 +11,9 @@
 # kernels (how the range compiles: kernels and speed per solver variant),
 # envs (environment throughput; bopenv: ball on plate alone), vm20 / vm240 (safe velocity maximization,
 # paper preset, trained and evaluated), soft / hard (the penalty
-# baselines at 20 Hz, 110 s each), bop_in_place / bop_on_plate.
+# baselines at 20 Hz, 110 s each), soft240 / hard240 (the same at 240 Hz),
+# bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
+# bop_in_place@F / bop_on_plate@F for F in 240, 120, 2.5.
 set -u
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT" runs
@@ -58,12 +60,19 @@ for stage in "$@"; do
       --tasks ball_on_plate --envs 8192,2048 --tag gpu_bop ;;
     vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
-    soft|hard)
-      mode=penalty_$stage
-      train_eval "vm20_$stage" 200 --task velocity_max --freq 20 --action-mode "$mode" \
-        --max-seconds 110 ;;
+    soft|hard|soft240|hard240)
+      mode=penalty_${stage%240} freq=20
+      [ "$stage" != "${stage%240}" ] && freq=240
+      train_eval "vm${freq}_${stage%240}" 200 --task velocity_max --freq "$freq" \
+        --action-mode "$mode" --max-seconds 110 ;;
     bop_in_place|bop_on_plate)
       train_eval "$stage" 330 --task "ball_on_plate_${stage#bop_}" --freq 20 ;;
+    bop_in_place@*|bop_on_plate@*)
+      # 5 s episodes are not a whole number of 0.4 s steps: 6 s at 2.5 Hz.
+      task=${stage%@*} freq=${stage#*@} extra=()
+      [ "$freq" = 2.5 ] && extra=(--env '{"episode_seconds": 6.0}')
+      train_eval "${task}_${freq}hz" 330 --task "ball_on_plate_${task#bop_}" --freq "$freq" \
+        "${extra[@]}" ;;
     *) echo "unknown stage $stage" ;;
   esac 2>&1 | tee -a "$OUT/log"
   pack
