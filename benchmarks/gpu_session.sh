@@ -32,10 +32,10 @@ pack() {
     $(find runs -maxdepth 2 \( -name '*.json' -o -name '*.jsonl' -o -name '*.md' \) 2>/dev/null)
 }
 
-train_eval() {  # name limit_s train-args...
-  local name=$1 limit=$2; shift 2
+train_eval() {  # name train_limit_s eval_limit_s train-args...
+  local name=$1 limit=$2 eval_limit=$3; shift 3
   timeout "$limit" python3 -m train --out "runs/$name" --preset paper --no-progress "$@" \
-    && timeout 240 python3 -m train.evaluate "runs/$name" --episodes 1000
+    && timeout "$eval_limit" python3 -m train.evaluate "runs/$name" --episodes 1000
 }
 
 for stage in "$@"; do
@@ -58,20 +58,22 @@ for stage in "$@"; do
     # the goal is stated there.
     bopenv) timeout 240 python3 -X faulthandler benchmarks/env_throughput.py \
       --tasks ball_on_plate --envs 8192,2048 --tag gpu_bop ;;
-    vm20) train_eval vm20_safe 330 --task velocity_max --freq 20 --action-mode safe ;;
-    vm240) train_eval vm240_safe 330 --task velocity_max --freq 240 --action-mode safe ;;
+    vm20) train_eval vm20_safe 330 240 --task velocity_max --freq 20 --action-mode safe ;;
+    vm240) train_eval vm240_safe 330 240 --task velocity_max --freq 240 --action-mode safe ;;
     soft|hard|soft240|hard240)
       mode=penalty_${stage%240} freq=20
       [ "$stage" != "${stage%240}" ] && freq=240
-      train_eval "vm${freq}_${stage%240}" 200 --task velocity_max --freq "$freq" \
+      train_eval "vm${freq}_${stage%240}" 200 240 --task velocity_max --freq "$freq" \
         --action-mode "$mode" --max-seconds 110 ;;
     bop_in_place|bop_on_plate)
-      train_eval "$stage" 330 --task "ball_on_plate_${stage#bop_}" --freq 20 ;;
+      # Training stops at the first evaluation past 240 s; the evaluation then
+      # runs three policies (trained, random, no adaptations) of 1000 episodes.
+      train_eval "$stage" 300 290 --task "ball_on_plate_${stage#bop_}" --freq 20 ;;
     bop_in_place@*|bop_on_plate@*)
       # 5 s episodes are not a whole number of 0.4 s steps: 6 s at 2.5 Hz.
       task=${stage%@*} freq=${stage#*@} extra=()
       [ "$freq" = 2.5 ] && extra=(--env '{"episode_seconds": 6.0}')
-      train_eval "${task}_${freq}hz" 330 --task "ball_on_plate_${task#bop_}" --freq "$freq" \
+      train_eval "${task}_${freq}hz" 300 290 --task "ball_on_plate_${task#bop_}" --freq "$freq" \
         "${extra[@]}" ;;
     *) echo "unknown stage $stage" ;;
   esac 2>&1 | tee -a "$OUT/log"

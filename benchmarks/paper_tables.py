@@ -121,6 +121,13 @@ def tables(evals: list[dict]) -> str:
             t3.append(f"| {name} | {variant} | {freq:g} | {_p(tr.get('success_rate'))} / "
                       f"{_p(paper)} | {_p(tr.get('balancing_error_rate'))} | "
                       f"{_p(tr.get('tracking_error_rate'))} | {_card(ev)} | {_wall(ev)} |")
+            base = ev.get("no_adaptations")
+            if base:  # the paper's baseline row: the reference followed, no policy
+                t3.append(f"| {name}: no adaptations | {variant} | {freq:g} | "
+                          f"{_p(base.get('success_rate'))} / "
+                          f"{_p(PAPER_TABLE3.get((variant, None)))} | "
+                          f"{_p(base.get('balancing_error_rate'))} | "
+                          f"{_p(base.get('tracking_error_rate'))} | - | - |")
     out = []
     for table in (t1, t2, t3):
         if len(table) > 4:

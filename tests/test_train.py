@@ -228,6 +228,35 @@ def test_evaluate_writes_tables(run, tmp_path):
     assert json.loads((copy / "evaluation.json").read_text())["step"] == result["step"]
 
 
+def test_table3_has_trained_random_and_no_adaptations_rows():
+    """Ball on plate: the evaluation's markdown and paper_tables list the
+    trained policy beside random actions and the no-adaptations baseline,
+    each with its own rates (synthetic evaluation: no training needed)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from paper_tables import tables
+
+    from train.evaluate import markdown
+
+    def summary(success, balance, track):
+        return {"episodes": 10, "avg_velocity": 0.1, "violation_rate": 0.0,
+                "max_pos_mean": 0.5, "max_pos_max": 0.6, "max_vel_mean": 0.5,
+                "max_vel_max": 0.6, "success_rate": success,
+                "balancing_error_rate": balance, "tracking_error_rate": track}
+
+    ev = {"run": "runs/bop", "task": "ball_on_plate_on_plate", "env": {"freq": 20.0},
+          "preset": "paper", "step": 5, "seed": 0, "episode_length": 100,
+          "trained": summary(0.9, 0.1, 0.0), "random": summary(0.2, 0.7, 0.1),
+          "no_adaptations": summary(0.05, 0.95, 0.0)}
+    md = markdown(ev)
+    assert "| trained | 90.0% | 10.0% | 0.0% |" in md
+    assert "| random | 20.0% | 70.0% | 10.0% |" in md
+    assert "| no adaptations | 5.0% | 95.0% | 0.0% |" in md
+    rows = tables([ev]).splitlines()
+    base = [r for r in rows if "no adaptations" in r]
+    # ours 5.0% beside the paper's 4.7% (on plate, no adaptations)
+    assert len(base) == 1 and "| 5.0% / 4.7% | 95.0% | 0.0% |" in base[0]
+
+
 def test_wall_clock_budget_stops_after_a_logged_evaluation(run, tmp_path):
     """--max-seconds stops at the first evaluation past the budget; that
     evaluation is logged and its parameters are the final ones. (Same programs as

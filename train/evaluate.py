@@ -17,7 +17,10 @@ Writes ``RUN/evaluation.json`` and ``RUN/evaluation.md`` with
   (:func:`convergence`);
 * Table III (ball on plate only, when the run's task reports them): the
   fraction of episodes that end in success and the rates of the balancing and
-  tracking errors, from the metrics named in :data:`TABLE3_METRICS`.
+  tracking errors, from the metrics named in :data:`TABLE3_METRICS`, for the
+  trained policy, random actions and the paper's "no adaptations" baseline
+  (the reference followed, the ball ignored:
+  :func:`envs.ball_on_plate.no_adaptations_policy`).
 
 An independent continuous-time check re-integrates every episode's
 acceleration setpoints with :func:`jaxsafe.trajectory_violations` and reports
@@ -270,6 +273,11 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
             # The reference is deterministic: with rest-at-zero resets every
             # episode is the same, so a few cover random resets too.
             result["optimal"] = optimal_reference(env, min(episodes, 100), seed)
+        if config.task.startswith("ball_on_plate"):
+            from envs.ball_on_plate import no_adaptations_policy
+
+            result["no_adaptations"] = _summaries(
+                episode_metrics(env, no_adaptations_policy(env), episodes, seed))
     rows = _read_metrics(run)
     conv = convergence(rows)
     if conv is not None:
@@ -329,9 +337,14 @@ def markdown(r: dict[str, Any]) -> str:
         lines.append("")
     if "success_rate" in t:
         names = ["success", *TABLE3_METRICS]
-        lines += ["## Table III", "", "| " + " | ".join(names) + " |",
-                  "|" + "---|" * len(names),
-                  "| " + " | ".join(_pct(t[f"{n}_rate"]) for n in names) + " |", ""]
+        lines += ["## Table III", "", "| policy | " + " | ".join(names) + " |",
+                  "|---|" + "---|" * len(names)]
+        for label, key in (("trained", "trained"), ("random", "random"),
+                           ("no adaptations", "no_adaptations")):
+            if key in r and "success_rate" in r[key]:
+                lines.append(f"| {label} | "
+                             + " | ".join(_pct(r[key][f"{n}_rate"]) for n in names) + " |")
+        lines.append("")
     if r.get("train_wall_s") is not None:
         lines.append(f"Training wall-clock {r['train_wall_s']:.0f} s on {r['train_devices']}.")
     return "\n".join(lines) + "\n"
