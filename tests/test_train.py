@@ -228,6 +228,21 @@ def test_evaluate_writes_tables(run, tmp_path):
     assert json.loads((copy / "evaluation.json").read_text())["step"] == result["step"]
 
 
+def test_smoke_preset_builds_every_task_on_its_default_backend():
+    """The smoke preset names no backend: velocity_max gets its kinematic one,
+    ball on plate its only one, mjx (a fixed "kinematic" was refused there)."""
+    import envs
+
+    from train.runner import RunConfig
+
+    backends = {}
+    for task in ("velocity_max", "ball_on_plate_in_place", "ball_on_plate_on_plate"):
+        config = RunConfig.create(task, 20, "safe", preset="smoke")
+        backends[task] = envs.make(config.task, **config.env)._backend
+    assert backends == {"velocity_max": "kinematic", "ball_on_plate_in_place": "mjx",
+                        "ball_on_plate_on_plate": "mjx"}
+
+
 def test_table3_has_trained_random_and_no_adaptations_rows():
     """Ball on plate: the evaluation's markdown and paper_tables list the
     trained policy beside random actions and the no-adaptations baseline,

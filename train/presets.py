@@ -103,7 +103,9 @@ class Preset:
 # benchmarks/results/paper_tables.md).
 _SMOKE = Preset(
     description="CPU, kinematic backend, about 4 minutes on 2 cores; must visibly learn",
-    backend="kinematic",
+    # The environment's default: velocity_max's is the kinematic backend (the
+    # CPU-fast one); ball on plate has only mjx, which "kinematic" would refuse.
+    backend=None,
     trajectories=12_000,
     max_seconds=None,
     num_envs=256,
