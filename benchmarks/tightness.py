@@ -8,7 +8,11 @@ is computed by the LP oracle in ``tests/oracle.py`` (an outer bound of the
 exact set, see its docstring). Reports median, 10th percentile and minimum of
 ``(hi - lo) / (hi_exact - lo_exact)`` and the largest amount by which either
 end lies outside the exact range (should be 0 up to the oracle's tolerance).
-Writes ``benchmarks/results/tightness.json`` and ``.md``.
+Also splits the rated states by how the exact ends are reached (the
+"smooth" columns, :func:`alternations`): the certificates of ``jaxsafe.ranges``
+cross zero at most once, and the width they miss comes from ends that need
+a continuation changing sign more often. Writes
+``benchmarks/results/tightness.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -81,10 +85,29 @@ def _oracle_point(lim: dict, dt: float, p, v, a, exact) -> bool:
     return fine[1] - fine[0] < width * 2.0 / SLACK_CHECK_FACTOR
 
 
+# How the exact ends are reached: sign alternations of the oracle's continuation
+# (its tie-break is the least total variation, so fewer is not possible there
+# without more variation) over its first ALTERNATION_STEPS setpoints, counting
+# setpoints above ALTERNATION_FLOOR of acc_max only (the rest are rounding-sized
+# drifts about 0). jaxsafe's certificates cross zero at most once before they
+# rest; an end that needs two or more alternations (an overshooting return, or
+# chattering at the jerk limit, which 1 Hz is full of) is beyond them.
+ALTERNATION_STEPS = 15
+ALTERNATION_FLOOR = 0.05
+
+
+def alternations(seq, acc_max: float) -> int:
+    """Sign alternations of the setpoints ``seq[:ALTERNATION_STEPS]`` above the floor."""
+    s = np.asarray(seq, float)[:ALTERNATION_STEPS]
+    big = s[np.abs(s) > ALTERNATION_FLOOR * acc_max]
+    return int(np.sum(np.sign(big[1:]) != np.sign(big[:-1])))
+
+
 def rate(freq: float, n: int, seed: int = 0) -> dict:
     dt = 1.0 / freq
     limits, states = sample_states(freq, n, seed)
     ratios, outside, failed, points = [], 0.0, 0, 0
+    smooth = []  # per rated state: both exact ends need at most one alternation
     for j, p, v, a in states:
         lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
         try:
@@ -99,11 +122,17 @@ def rate(freq: float, n: int, seed: int = 0) -> dict:
             limits, dt, np.full(7, p), np.full(7, v), np.full(7, a)))
         ratios.append((hi - lo) / (exact.hi - exact.lo))
         outside = max(outside, hi - exact.hi, exact.lo - lo)
+        smooth.append(max(alternations(exact.seq_lo, lim["acc_max"]),
+                          alternations(exact.seq_hi, lim["acc_max"])) <= 1)
     r = np.asarray(ratios)
+    rs = r[np.asarray(smooth, bool)]
     return {"freq": freq, "rated": int(r.size), "oracle_failed": failed, "points": points,
             "median": float(np.median(r)),
             "p10": float(np.percentile(r, 10)), "min": float(r.min()),
-            "max_outside_exact": float(outside)}
+            "max_outside_exact": float(outside),
+            "smooth_share": float(np.mean(smooth)),
+            "smooth_median": float(np.median(rs)) if rs.size else None,
+            "smooth_p10": float(np.percentile(rs, 10)) if rs.size else None}
 
 
 def main(argv=None) -> int:
@@ -123,14 +152,22 @@ def main(argv=None) -> int:
     lines = ["# Tightness: jaxsafe range width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
              "Not rated: states whose exact range is a point (the oracle's width there is",
-             "its own tolerance; see SLACK_CHECK_WIDTH), and states the oracle failed on.", "",
+             "its own tolerance; see SLACK_CHECK_WIDTH), and states the oracle failed on.",
+             "Smooth: rated states whose two exact ends are both reached by a continuation",
+             f"with at most one sign alternation (first {ALTERNATION_STEPS} setpoints above "
+             f"{ALTERNATION_FLOOR:g} a_max,",
+             "the oracle's least-variation continuation); the rest need an overshooting or",
+             "chattering continuation, which jaxsafe's certificates do not include.", "",
              "| freq Hz | rated | point | oracle failed | median | p10 | min "
-             "| max outside exact (rad/s^2) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| max outside exact (rad/s^2) | smooth share | smooth median | smooth p10 |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    fmt = lambda x: "-" if x is None else f"{x:.4f}"  # noqa: E731
     for r in rows:
         lines.append(f"| {r['freq']:g} | {r['rated']} | {r['points']} | {r['oracle_failed']} | "
                      f"{r['median']:.4f} | {r['p10']:.4f} | "
-                     f"{r['min']:.4f} | {r['max_outside_exact']:.2e} |")
+                     f"{r['min']:.4f} | {r['max_outside_exact']:.2e} | "
+                     f"{r['smooth_share']:.2f} | {fmt(r['smooth_median'])} | "
+                     f"{fmt(r['smooth_p10'])} |")
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -37,3 +37,19 @@ def test_exact_from_rest(freq):
         lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
         lo_x, hi_x = exact_range(lim, dt, 0.0, 0.0, 0.0)
         assert (float(hi[j]) - float(lo[j])) / (hi_x - lo_x) >= 0.999
+
+
+def test_alternation_count_of_the_tightness_benchmark():
+    """benchmarks/tightness.py's 'smooth' split counts sign alternations of
+    an exact continuation, ignoring setpoints within 5% of acc_max of 0."""
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    from tightness import ALTERNATION_STEPS, alternations
+
+    assert alternations([5.0, 3.0, -4.0, -0.5, 0.4, 0.0], 10.0) == 1  # one crossing
+    assert alternations([5.0, -9.0, 9.0, -9.0, 0.0], 10.0) == 3  # chattering
+    assert alternations([5.0, -9.0, 2.0, 0.3, -0.3], 10.0) == 2  # an overshooting return
+    late = [1.0] * ALTERNATION_STEPS + [-1.0]
+    assert alternations(late, 10.0) == 0  # only the first ALTERNATION_STEPS count

@@ -232,7 +232,6 @@ def test_smoke_preset_builds_every_task_on_its_default_backend():
     """The smoke preset names no backend: velocity_max gets its kinematic one,
     ball on plate its only one, mjx (a fixed "kinematic" was refused there)."""
     import envs
-
     from train.runner import RunConfig
 
     backends = {}
