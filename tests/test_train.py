@@ -271,6 +271,23 @@ def test_table3_has_trained_random_and_no_adaptations_rows():
     assert len(base) == 1 and "| 5.0% / 4.7% | 95.0% | 0.0% |" in base[0]
 
 
+def test_first_reaching_line_only_in_safe_mode():
+    """A penalty-mode policy runs past the velocity limits (normalized speed
+    above 1 from step 0), so 'first evaluation >= 0.90' is printed for safe
+    mode only."""
+    from train.evaluate import markdown
+
+    t = {"episodes": 4, "avg_velocity": 1.2, "violation_rate": 1.0, "max_pos_mean": 2.0,
+         "max_pos_max": 2.0, "max_vel_mean": 3.0, "max_vel_max": 3.0}
+    base = {"run": "runs/x", "task": "velocity_max", "preset": "smoke", "step": 5,
+            "seed": 0, "episode_length": 100, "trained": t, "random": t,
+            "first_avg_velocity_0.90": {"step": 0, "wall_s": 5.0}}
+    safe = markdown({**base, "env": {"freq": 20.0, "action_mode": "safe"}})
+    penalty = markdown({**base, "env": {"freq": 20.0, "action_mode": "penalty_hard"}})
+    assert "First evaluation with average velocity" in safe
+    assert "First evaluation with average velocity" not in penalty
+
+
 def test_wall_clock_budget_stops_after_a_logged_evaluation(run, tmp_path):
     """--max-seconds stops at the first evaluation past the budget; that
     evaluation is logged and its parameters are the final ones. (Same programs as

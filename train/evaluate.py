@@ -331,7 +331,9 @@ def markdown(r: dict[str, Any]) -> str:
                   "", f"Evaluation interval during training: {r.get('eval_interval_steps')} "
                   "steps (convergence resolution)."]
         first = r.get("first_avg_velocity_0.90")
-        if first:
+        # Only safe mode: a penalty-mode policy exceeds the velocity limits
+        # (normalized velocity above 1), so its average says nothing of speed.
+        if first and r.get("env", {}).get("action_mode", "safe") == "safe":
             lines.append(f"First evaluation with average velocity >= 0.90: step "
                          f"{first['step']}, {first['wall_s']:.0f} s of wall-clock.")
         lines.append("")
