@@ -88,9 +88,9 @@ def _oracle_point(lim: dict, dt: float, p, v, a, exact) -> bool:
 # How the exact ends are reached: sign alternations of the oracle's continuation
 # (its tie-break is the least total variation, so fewer is not possible there
 # without more variation) over its first ALTERNATION_STEPS setpoints, counting
-# setpoints above ALTERNATION_FLOOR of acc_max only (the rest are rounding-sized
-# drifts about 0). jaxsafe's certificates cross zero at most once before they
-# rest; an end that needs two or more alternations (an overshooting return, or
+# setpoints above ALTERNATION_FLOOR of acc_max only (smaller ones are the slow
+# drift of a continuation coming to rest, such as a hold at -0.02 rad/s^2).
+# jaxsafe's certificates cross zero at most once before they rest; an end that needs two or more alternations (an overshooting return, or
 # chattering at the jerk limit, which 1 Hz is full of) is beyond them.
 ALTERNATION_STEPS = 15
 ALTERNATION_FLOOR = 0.05
@@ -161,7 +161,9 @@ def main(argv=None) -> int:
              "| freq Hz | rated | point | oracle failed | median | p10 | min "
              "| max outside exact (rad/s^2) | smooth share | smooth median | smooth p10 |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    fmt = lambda x: "-" if x is None else f"{x:.4f}"  # noqa: E731
+    def fmt(x):
+        return "-" if x is None else f"{x:.4f}"
+
     for r in rows:
         lines.append(f"| {r['freq']:g} | {r['rated']} | {r['points']} | {r['oracle_failed']} | "
                      f"{r['median']:.4f} | {r['p10']:.4f} | "

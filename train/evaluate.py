@@ -341,10 +341,9 @@ def markdown(r: dict[str, Any]) -> str:
         names = ["success", *TABLE3_METRICS]
         lines += ["## Table III", "", "| policy | " + " | ".join(names) + " |",
                   "|---|" + "---|" * len(names)]
-        for label, key in (("trained", "trained"), ("random", "random"),
-                           ("no adaptations", "no_adaptations")):
+        for key in ("trained", "random", "no_adaptations"):
             if key in r and "success_rate" in r[key]:
-                lines.append(f"| {label} | "
+                lines.append(f"| {key.replace('_', ' ')} | "
                              + " | ".join(_pct(r[key][f"{n}_rate"]) for n in names) + " |")
         lines.append("")
     if r.get("train_wall_s") is not None:
