@@ -90,8 +90,9 @@ def _oracle_point(lim: dict, dt: float, p, v, a, exact) -> bool:
 # without more variation) over its first ALTERNATION_STEPS setpoints, counting
 # setpoints above ALTERNATION_FLOOR of acc_max only (smaller ones are the slow
 # drift of a continuation coming to rest, such as a hold at -0.02 rad/s^2).
-# jaxsafe's certificates cross zero at most once before they rest; an end that needs two or more alternations (an overshooting return, or
-# chattering at the jerk limit, which 1 Hz is full of) is beyond them.
+# jaxsafe's certificates cross zero at most once before they rest; an end that
+# needs two or more alternations (an overshooting return, or chattering at the
+# jerk limit, which 1 Hz is full of) is beyond them.
 ALTERNATION_STEPS = 15
 ALTERNATION_FLOOR = 0.05
 
