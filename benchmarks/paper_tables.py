@@ -3,7 +3,9 @@
 Reads ``evaluation.json`` (written by ``python -m train.evaluate RUN``) and
 ``summary.json`` of every run folder given (default: every run under
 ``--runs-dir runs``); with ``--evaluate`` it first evaluates runs that have
-none (``--episodes``, 1000 by default). Writes
+none (``--episodes``, 1000 by default). An evaluation file given instead of
+a folder (``RUN/evaluation_TAG.json``, from ``train.evaluate --tag``) is read
+as it is, its row named with the tag. Writes
 ``benchmarks/results/paper_tables.md`` (and ``.json``): one row per run, our
 numbers next to the paper's (Kiemel & Kroeger, ICRA 2021, Tables I-III, as
 listed in ``../shared/FACTS.md``), with the card and the training wall-clock
@@ -48,6 +50,8 @@ def _discover(runs_dir: pathlib.Path) -> list[pathlib.Path]:
 
 
 def _load(run: pathlib.Path, evaluate: bool, episodes: int) -> dict | None:
+    if run.suffix == ".json":  # an evaluation file itself, e.g. evaluation_TAG.json
+        return json.loads(run.read_text())
     path = run / "evaluation.json"
     if not path.is_file():
         if not evaluate:
@@ -99,7 +103,8 @@ def tables(evals: list[dict]) -> str:
     for ev in evals:
         freq, mode = float(ev["env"]["freq"]), ev["env"].get("action_mode", "safe")
         tr = ev["trained"]
-        name = f"{pathlib.Path(ev['run']).name} ({tr['episodes']} episodes)"
+        tag = f" [{ev['tag']}]" if ev.get("tag") else ""
+        name = f"{pathlib.Path(ev['run']).name}{tag} ({tr['episodes']} episodes)"
         variant = _variant(ev)
         if variant is None:
             paper = PAPER_TABLE1.get((freq, mode), (None, None))
@@ -138,7 +143,8 @@ def tables(evals: list[dict]) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="*", help="run folders (default: all under --runs-dir)")
+    p.add_argument("runs", nargs="*", help="run folders, or evaluation JSON files "
+                   "(evaluation_TAG.json; default: all runs under --runs-dir)")
     p.add_argument("--runs-dir", default="runs")
     p.add_argument("--evaluate", action="store_true", help="evaluate runs that have none")
     p.add_argument("--episodes", type=int, default=1000)

@@ -288,6 +288,36 @@ def test_first_reaching_line_only_in_safe_mode():
     assert "First evaluation with average velocity" not in penalty
 
 
+def test_evaluate_with_changed_env_writes_a_tagged_file(run, tmp_path):
+    """--env / --tag: episodes from varied starts into evaluation_TAG.json;
+    the run's own evaluation.json is not written; bad overrides name the field."""
+    from train.evaluate import evaluate, main
+
+    copy = tmp_path / "run"
+    shutil.copytree(run["out"], copy)
+    (copy / "evaluation.json").unlink(missing_ok=True)
+    with pytest.raises(ValueError, match="tag"):
+        evaluate(copy, episodes=4, env_overrides={"init_pos_fraction": 0.5})
+    with pytest.raises(ValueError, match="freq"):
+        evaluate(copy, episodes=4, env_overrides={"freq": 10.0}, tag="f")
+    with pytest.raises(ValueError, match="no_such_field"):
+        evaluate(copy, episodes=4, env_overrides={"no_such_field": 1}, tag="x")
+    assert main([str(copy), "--env", "[1]", "--tag", "x"]) == 2  # not an object
+    result = evaluate(copy, episodes=8, env_overrides={"init_pos_fraction": 0.5},
+                      tag="starts", references=False)
+    assert result["env"]["init_pos_fraction"] == 0.5 and result["tag"] == "starts"
+    assert result["trained"]["violation_rate"] == 0.0  # safe mode, from any start
+    saved = json.loads((copy / "evaluation_starts.json").read_text())
+    assert saved["env_overrides"] == {"init_pos_fraction": 0.5}
+    assert "init_pos_fraction" in (copy / "evaluation_starts.md").read_text()
+    assert not (copy / "evaluation.json").exists()
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from paper_tables import _load, tables
+
+    assert "[starts] (8 episodes)" in tables([_load(copy / "evaluation_starts.json",
+                                                    False, 8)])
+
+
 def test_wall_clock_budget_stops_after_a_logged_evaluation(run, tmp_path):
     """--max-seconds stops at the first evaluation past the budget; that
     evaluation is logged and its parameters are the final ones. (Same programs as

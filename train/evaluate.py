@@ -22,6 +22,11 @@ Writes ``RUN/evaluation.json`` and ``RUN/evaluation.md`` with
   (the reference followed, the ball ignored:
   :func:`envs.ball_on_plate.no_adaptations_policy`).
 
+``--env '{"init_pos_fraction": 0.5}' --tag starts`` evaluates with changed
+environment fields (here: episodes from varied starts; the default, rest at
+zero, repeats one episode for a deterministic policy) into
+``RUN/evaluation_starts.json`` and ``.md``.
+
 An independent continuous-time check re-integrates every episode's
 acceleration setpoints with :func:`jaxsafe.trajectory_violations` and reports
 the worst violation (fraction of the span) next to the environment's flag.
@@ -30,6 +35,7 @@ the worst violation (fraction of the span) next to the environment's flag.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -245,13 +251,40 @@ def _summaries(values: dict[str, np.ndarray]) -> dict[str, Any]:
     return out
 
 
+_TAG_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+
+
+def evaluation_name(tag: str | None) -> str:
+    """File stem of an evaluation: ``evaluation`` or ``evaluation_TAG``."""
+    return "evaluation" if tag is None else f"evaluation_{tag}"
+
+
 def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
              checkpoint: str | pathlib.Path | None = None,
              env_factory: Callable[[RunConfig], Any] = make_env,
-             references: bool = True) -> dict[str, Any]:
-    """Evaluate run folder ``run``; write and return ``evaluation.json``'s content."""
+             references: bool = True, env_overrides: dict[str, Any] | None = None,
+             tag: str | None = None) -> dict[str, Any]:
+    """Evaluate run folder ``run``; write and return ``evaluation.json``'s content.
+
+    ``env_overrides`` changes environment fields for the evaluation only (for
+    example ``{"init_pos_fraction": 0.5}``: episodes from varied starts
+    instead of rest at zero, where a deterministic policy repeats one
+    episode). It needs a ``tag``: the result goes to ``evaluation_TAG.json``
+    and ``.md``, and the run's own ``evaluation.json`` is left as it is.
+    """
     run = pathlib.Path(run)
+    if tag is not None and (not tag or not set(tag) <= _TAG_CHARS):
+        raise ValueError(f"tag must be letters, digits, '_' or '-', got {tag!r}")
+    if env_overrides and tag is None:
+        raise ValueError("env_overrides need a tag (evaluation_TAG.json): evaluation.json "
+                         "is the run's own environment")
     config = load_run_config(run)
+    if env_overrides:
+        for field in ("freq", "action_mode"):
+            if field in env_overrides:
+                raise ValueError(f"env_overrides: {field} is the policy's own (trained at "
+                                 f"{config.env.get(field)!r}); it cannot be changed")
+        config = dataclasses.replace(config, env={**config.env, **env_overrides})
     if checkpoint is None:
         finals = checkpoints.complete_checkpoints(run / "final")
         if not finals:
@@ -262,6 +295,7 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
     policy, manifest = load_policy(checkpoint, config, env.observation_size, env.action_size)
     t0 = time.time()
     result: dict[str, Any] = {"run": str(run), "task": config.task, "env": config.env,
+                              "tag": tag, "env_overrides": dict(env_overrides or {}),
                               "preset": config.preset_name, "checkpoint": str(checkpoint),
                               "step": manifest["step"], "seed": seed,
                               "episode_length": int(env.episode_length)}
@@ -293,8 +327,9 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
         result["train_devices"] = summary["segments"][-1]["devices"] if summary.get(
             "segments") else None
     result["eval_wall_s"] = time.time() - t0
-    (run / "evaluation.json").write_text(json.dumps(result, indent=1, sort_keys=True))
-    (run / "evaluation.md").write_text(markdown(result))
+    stem = evaluation_name(tag)
+    (run / f"{stem}.json").write_text(json.dumps(result, indent=1, sort_keys=True))
+    (run / f"{stem}.md").write_text(markdown(result))
     return result
 
 
@@ -312,7 +347,10 @@ def markdown(r: dict[str, Any]) -> str:
     lines = [f"# Evaluation of {r['run']}", "",
              f"Task `{r['task']}`, env {json.dumps(r['env'], sort_keys=True)}, preset "
              f"`{r['preset']}`, checkpoint step {r['step']}, {t['episodes']} episodes of "
-             f"{r['episode_length']} steps (seed {r['seed']}).", "",
+             f"{r['episode_length']} steps (seed {r['seed']})."
+             + (f" Environment changed for this evaluation: "
+                f"{json.dumps(r['env_overrides'], sort_keys=True)}."
+                if r.get("env_overrides") else ""), "",
              "## Table I", "",
              "| avg velocity | violation rate | max pos (mean / max) | max vel (mean / max) |"
              " ct check: worst violation |", "|---|---|---|---|---|",
@@ -360,10 +398,21 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", default=None, help="a checkpoint folder (default: final)")
     p.add_argument("--no-references", action="store_true",
                    help="skip the random and optimal references")
+    p.add_argument("--env", default=None,
+                   help='environment fields changed for this evaluation, as JSON, e.g. '
+                        '\'{"init_pos_fraction": 0.5}\' (needs --tag)')
+    p.add_argument("--tag", default=None, help="write evaluation_TAG.json / .md")
     args = p.parse_args(argv)
     try:
+        overrides = json.loads(args.env) if args.env else None
+        if overrides is not None and not isinstance(overrides, dict):
+            raise ValueError(f"--env must be a JSON object, got {args.env!r}")
         result = evaluate(args.run, args.episodes, args.seed, args.checkpoint,
-                          references=not args.no_references)
+                          references=not args.no_references, env_overrides=overrides,
+                          tag=args.tag)
+    except json.JSONDecodeError as exc:
+        print(f"error: --env is not valid JSON: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, checkpoints.CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
