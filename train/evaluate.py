@@ -38,6 +38,7 @@ import argparse
 import dataclasses
 import json
 import pathlib
+import string
 import sys
 import time
 from collections.abc import Callable
@@ -251,7 +252,7 @@ def _summaries(values: dict[str, np.ndarray]) -> dict[str, Any]:
     return out
 
 
-_TAG_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+_TAG_CHARS = frozenset(string.ascii_letters + string.digits + "_-")  # safe in a file name
 
 
 def evaluation_name(tag: str | None) -> str:
