@@ -242,6 +242,14 @@ def test_smoke_preset_builds_every_task_on_its_default_backend():
                         "ball_on_plate_on_plate": "mjx"}
 
 
+def _synthetic_summary(**fields) -> dict:
+    """One policy's summary as train.evaluate writes it, with ``fields`` changed."""
+    out = {"episodes": 10, "avg_velocity": 0.1, "violation_rate": 0.0, "max_pos_mean": 0.5,
+           "max_pos_max": 0.6, "max_vel_mean": 0.5, "max_vel_max": 0.6}
+    out.update(fields)
+    return out
+
+
 def test_table3_has_trained_random_and_no_adaptations_rows():
     """Ball on plate: the evaluation's markdown and paper_tables list the
     trained policy beside random actions and the no-adaptations baseline,
@@ -252,10 +260,8 @@ def test_table3_has_trained_random_and_no_adaptations_rows():
     from train.evaluate import markdown
 
     def summary(success, balance, track):
-        return {"episodes": 10, "avg_velocity": 0.1, "violation_rate": 0.0,
-                "max_pos_mean": 0.5, "max_pos_max": 0.6, "max_vel_mean": 0.5,
-                "max_vel_max": 0.6, "success_rate": success,
-                "balancing_error_rate": balance, "tracking_error_rate": track}
+        return _synthetic_summary(success_rate=success, balancing_error_rate=balance,
+                                  tracking_error_rate=track)
 
     ev = {"run": "runs/bop", "task": "ball_on_plate_on_plate", "env": {"freq": 20.0},
           "preset": "paper", "step": 5, "seed": 0, "episode_length": 100,
@@ -277,8 +283,8 @@ def test_first_reaching_line_only_in_safe_mode():
     mode only."""
     from train.evaluate import markdown
 
-    t = {"episodes": 4, "avg_velocity": 1.2, "violation_rate": 1.0, "max_pos_mean": 2.0,
-         "max_pos_max": 2.0, "max_vel_mean": 3.0, "max_vel_max": 3.0}
+    t = _synthetic_summary(episodes=4, avg_velocity=1.2, violation_rate=1.0, max_pos_mean=2.0,
+                           max_pos_max=2.0, max_vel_mean=3.0, max_vel_max=3.0)
     base = {"run": "runs/x", "task": "velocity_max", "preset": "smoke", "step": 5,
             "seed": 0, "episode_length": 100, "trained": t, "random": t,
             "first_avg_velocity_0.90": {"step": 0, "wall_s": 5.0}}
