@@ -33,9 +33,10 @@ fi
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >>"$OUT/log" 2>&1
 
-pack() {
+pack() {  # the final policy too (~200 kB a run), to evaluate it again elsewhere
   tar czf "$OUT/results.tgz" benchmarks/results \
-    $(find runs -maxdepth 2 \( -name '*.json' -o -name '*.jsonl' -o -name '*.md' \) 2>/dev/null)
+    $(find runs -maxdepth 2 \( -name '*.json' -o -name '*.jsonl' -o -name '*.md' \) 2>/dev/null) \
+    $(find runs -maxdepth 2 -type d -name final 2>/dev/null)
 }
 
 train_eval() {  # name train_limit_s eval_limit_s train-args...
