@@ -39,9 +39,10 @@ pack() {  # the final policy too (~200 kB a run), to evaluate it again elsewhere
     $(find runs -maxdepth 2 -type d -name final 2>/dev/null)
 }
 
-train_eval() {  # name train_limit_s eval_limit_s train-args...
+train_eval() {  # name train_limit_s eval_limit_s train-args... (then $TRAIN_EXTRA)
   local name=$1 limit=$2 eval_limit=$3; shift 3
-  timeout "$limit" python3 -m train --out "runs/$name" --preset paper --no-progress "$@" \
+  # shellcheck disable=SC2086  # TRAIN_EXTRA: extra train arguments, split on spaces
+  timeout "$limit" python3 -m train --out "runs/$name" --preset paper --no-progress "$@" ${TRAIN_EXTRA:-} \
     && timeout "$eval_limit" python3 -m train.evaluate "runs/$name" --episodes 1000
 }
 
