@@ -323,22 +323,66 @@ static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, d
     return js_min(x_vel, js_max(x_pos, -b));
 }
 
+/* A quick, conservative test that the top setpoint x is accepted with room to
+ * spare; used before any residual (no JAX counterpart: it changes no result).
+ *
+ * Upper bounds, all from the certificates' shapes (ranges.py):
+ * - velocity: over the interval to x at most max(vel, vel1, vel + dt acc+ / 2)
+ *   (a crossing from acc > 0 down to x < 0 peaks at most half an interval of acc);
+ *   under the velocity certificate at most vel1 + dt (x^2 / (2 j_dn) + min(x / 2,
+ *   j_dn / 8)) for x > 0: the positive part of a ramp down at j_dn per step whose
+ *   crossing interval ends at or below 0 (the position certificate's ramp is the
+ *   same or steeper, so it never goes faster either);
+ * - position, for x >= -b: over the interval at most pos + dt max(v, 0); after it,
+ *   at most vel+ per second while the acceleration ramps to -b (at most
+ *   (x + b) / j_dn + 1 intervals), then vel+^2 / (2 b) while it holds -b. The return
+ *   certificate peaks lower wherever it counts (the residual takes the minimum).
+ * Where both bounds stay JS_CLEAR_MARGIN of the span inside the limits, the exact
+ * residual of x is at most -JS_CLEAR_MARGIN, far below the acceptance level (tol / 2,
+ * 7e-15) even after the residual's own rounding (about 1e-15 of the span), so the
+ * solve would return x: js_solve returns it without evaluating a residual. The
+ * margin is a million times that rounding and costs nothing measurable: a state
+ * within 1e-9 of the span of a limit simply takes the general path. */
+#define JS_CLEAR_MARGIN 1e-9
+static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, double vel,
+                                  double acc, double x) {
+    double pos1, vel1;
+    jsg_interval_end(pos, vel, acc, x, dt, &pos1, &vel1);
+    double v_int = js_max(js_max(vel, vel1), vel + 0.5 * dt * js_max(acc, 0.0));
+    double xp = js_max(x, 0.0);
+    double v_cert = vel1 + dt * (xp * xp / (2.0 * s->j_dn) + js_min(0.5 * xp, 0.125 * s->j_dn));
+    double v_peak = js_max(v_int, v_cert);
+    if (!(v_peak <= s->v_lim - JS_CLEAR_MARGIN * s->v_scale)) return 0;
+    if (s->p_finite == 0.0) return 1;
+    double b = s->brake;
+    if (!(b > 0) || !(x >= -b)) return 0;
+    double v_pos = js_max(v_peak, 0.0);
+    double p_peak = js_max(pos + dt * js_max(v_int, 0.0),
+                           pos1 + v_pos * dt * ((x + b) / s->j_dn + 1.0)
+                               + v_pos * v_pos / (2.0 * b));
+    return p_peak <= s->p_lim - JS_CLEAR_MARGIN * s->p_scale;
+}
+
 /* ranges._solve: the largest accepted setpoint of one side; *infeasible set
- * when even the bottom's residual exceeds the tolerance. */
+ * when even the bottom's residual exceeds the tolerance (and the cap is not
+ * accepted either). */
 static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
                        int *infeasible) {
     const double tol = JS_FEASIBILITY_TOL;
     /* ranges._bounds */
     double top = js_min(acc + s->j_up, s->a_max);
     double bottom = js_min(js_max(acc - s->j_dn, s->a_min), top);
-    double r_bot = js_residual(s, dt, pos, vel, acc, bottom);
-    *infeasible = r_bot > tol;
-    if (*infeasible) return bottom; /* case 2 */
+    *infeasible = 0;
+    if (js_top_is_clear(s, dt, pos, vel, acc, top)) return top; /* case 1 */
     double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
     double r_cap = js_residual(s, dt, pos, vel, acc, cap);
     /* The acceptance level lies in [tol / 2, tol]: a cap at or below tol / 2
-     * is accepted whatever the level (case 1 if cap == top, else case 0). */
+     * is accepted whatever the level (case 1 if cap == top, else case 0), and
+     * then the side is not flagged, whatever the bottom's residual. */
     if (r_cap <= 0.5 * tol) return cap;
+    double r_bot = js_residual(s, dt, pos, vel, acc, bottom);
+    *infeasible = r_bot > tol;
+    if (*infeasible) return bottom; /* case 2 */
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
     double r_tail = js_residual(s, dt, pos, vel, acc, tail);
     /* Past tol / 2 but not flagged: accept what ties with the tail or the

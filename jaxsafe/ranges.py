@@ -543,7 +543,8 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     def g(x):  # accepted where g <= 0
         return r(x) - level
 
-    g_bot, g_cap = r_bot - level, g(cap)
+    r_cap = r(cap)
+    g_bot, g_cap = r_bot - level, r_cap - level
 
     def iterate(carry, secant_step: bool):
         xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
@@ -582,8 +583,12 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS // 2, body, carry, unroll=unroll)[0]
     # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
     # below the top is a root of the residual (case 0, implicit gradient).
-    # Flag only beyond tol past the untightened limits (LIMIT_MARGIN).
-    infeasible = r_bot > flag_tol
+    # Flag only beyond tol past the untightened limits (LIMIT_MARGIN), and only
+    # where nothing was accepted: a cap accepted at the lowest level (tol / 2)
+    # is kept whatever the bottom's residual. (The residual rises with x, so
+    # that is the same rule wherever it is monotone; the C path relies on it to
+    # return a clearly safe top before evaluating the bottom.)
+    infeasible = (r_bot > flag_tol) & (r_cap > 0.5 * tol)
     cap_ok = g_cap <= 0
     case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0)).astype(jnp.int32)
     x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, jnp.where(cap_ok, cap, xl)))

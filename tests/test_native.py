@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
@@ -254,3 +255,37 @@ def test_native_imports_with_only_jax_and_numpy():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
+
+
+def _clear_margin() -> float:
+    text = pathlib.Path(native.source_path()).read_text()
+    return float(re.search(r"#define JS_CLEAR_MARGIN (\S+)", text).group(1))
+
+
+def test_quick_top_test_only_passes_clearly_accepted_tops(reference, tmp_path):
+    # js_top_is_clear returns a side's top before any residual is evaluated;
+    # its bounds must hold on every state, most of all at the edge of the
+    # region it accepts (tests/c/top_clear_check.c finds that edge).
+    exe = tmp_path / "top_clear_check"
+    subprocess.run([_cc(), "-O2", "-std=c99", f"-I{ROOT / 'jaxsafe' / 'native'}",
+                    str(ROOT / "tests" / "c" / "top_clear_check.c"), "-lm", "-o", str(exe)],
+                   check=True)
+    ref = reference
+    n = ref["pos"].size
+    rec = np.concatenate([ref["lim"].reshape(n, 8),
+                          np.broadcast_to(ref["dt"][:, None], ref["pos"].shape).reshape(n, 1),
+                          ref["pos"].reshape(n, 1), ref["vel"].reshape(n, 1),
+                          ref["acc"].reshape(n, 1)], axis=1)
+    out = subprocess.run([str(exe)], input=np.ascontiguousarray(rec).tobytes(),
+                         capture_output=True, check=True).stdout
+    clear, r_top, r_edge = np.loadtxt(out.decode().splitlines()).T
+    clear = clear.astype(bool)
+    margin = _clear_margin()
+    # Sound: a top it passes is accepted with (nearly) the full margin to spare.
+    assert np.all(r_top[clear] <= -0.5 * margin)
+    edge = np.isfinite(r_edge)
+    assert edge.sum() > 0.5 * edge.size
+    assert np.all(r_edge[edge] <= -0.5 * margin)
+    # Useful: at 240 Hz it decides most sides (the point of it, benchmarks/latency.py).
+    fast = np.repeat(np.broadcast_to(ref["dt"][:, None], ref["pos"].shape).reshape(-1), 2)
+    assert clear[np.isclose(fast, 1.0 / 240.0)].mean() > 0.5
