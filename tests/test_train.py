@@ -409,6 +409,14 @@ def test_config_validation_names_the_field():
         RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"num_envs": 3})
     with pytest.raises(ValueError, match="unknown field"):
         RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"lr": 1.0})
+    with pytest.raises(ValueError, match="preset.action_distribution"):
+        RunConfig.create("velocity_max", 20.0, "safe",
+                         preset_overrides={"action_distribution": "beta"})
+    with pytest.raises(ValueError, match="preset.learning_rate_schedule"):
+        RunConfig.create("velocity_max", 20.0, "safe",
+                         preset_overrides={"learning_rate_schedule": "cosine"})
+    with pytest.raises(ValueError, match="preset.init_noise_std"):
+        RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"init_noise_std": 0})
     p = PRESETS["paper"]
     # Same horizon in seconds: gamma_240 ** 12 == gamma_20.
     assert discounting(p, 240.0) ** 12 == pytest.approx(discounting(p, 20.0), rel=1e-12)
@@ -450,3 +458,23 @@ def test_cpu_fusion_flag_only_where_xla_knows_it(monkeypatch):
     assert xla_flags.VECTOR_FLAG in xla_flags.add_cpu_fusion_flag()
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_prefer_vector_width=256")
     assert xla_flags.VECTOR_FLAG not in xla_flags.add_cpu_fusion_flag()
+
+
+@pytest.mark.parametrize("distribution", ["tanh_normal", "normal"])
+def test_preset_action_distribution_builds_brax_policy(distribution):
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from train.presets import PRESETS, network_kwargs
+
+    preset = PRESETS["smoke"].replace(action_distribution=distribution, init_noise_std=0.5)
+    net = ppo_networks.make_ppo_networks(5, 3, **network_kwargs(preset))
+    params = net.policy_network.init(jax.random.PRNGKey(0))
+    logits = net.policy_network.apply(None, params, jnp.ones((2, 5)))
+    dist = net.parametric_action_distribution.create_dist(logits)
+    scale = np.asarray(dist.scale)
+    assert np.all(scale > 0)
+    if distribution == "normal":  # one parameter per action, starting at the preset's value
+        np.testing.assert_allclose(scale, 0.5, rtol=1e-6)
+    # tanh_normal squashes into (-1, 1); normal does not (the env clips).
+    act = net.parametric_action_distribution.postprocess(jnp.full((3,), 2.0))
+    assert (float(act[0]) < 1.0) == (distribution == "tanh_normal")

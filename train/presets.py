@@ -27,7 +27,11 @@ import math
 from typing import Any
 
 __all__ = ["Preset", "PRESETS", "get_preset", "ppo_kwargs", "network_kwargs",
-           "num_timesteps"]
+           "num_timesteps", "ACTION_DISTRIBUTIONS", "LR_SCHEDULES"]
+
+
+ACTION_DISTRIBUTIONS = ("tanh_normal", "normal")
+LR_SCHEDULES = (None, "ADAPTIVE_KL")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +54,15 @@ class Preset:
     ``num_evals``: evaluations (and checkpoints) over the run, the first at
     step 0. ``num_eval_envs``: episodes per evaluation (deterministic policy).
     ``policy_hidden``, ``value_hidden``: MLP layer widths. ``seed``: PRNG seed.
+    ``action_distribution``: the policy's, ``"tanh_normal"`` (brax's default:
+    actions squashed into (-1, 1)) or ``"normal"`` (unsquashed; the
+    environment clips actions into [-1, 1]; its std is one learned
+    parameter per action, in log space so that it stays positive).
+    ``init_noise_std``: a ``"normal"`` policy's initial std (brax's
+    ``"tanh_normal"`` policy outputs its std from the network, state by
+    state, and ignores it). ``learning_rate_schedule``: ``None`` (constant) or
+    ``"ADAPTIVE_KL"`` (brax: the rate adapts to keep the KL per update near
+    ``desired_kl``).
     """
 
     description: str
@@ -74,6 +87,10 @@ class Preset:
     policy_hidden: tuple[int, ...]
     value_hidden: tuple[int, ...]
     seed: int = 0
+    action_distribution: str = "tanh_normal"
+    init_noise_std: float = 1.0
+    learning_rate_schedule: str | None = None
+    desired_kl: float = 0.01
 
     def replace(self, **changes: Any) -> Preset:
         """A copy with ``changes`` applied (``ValueError`` for an unknown field)."""
@@ -190,10 +207,17 @@ def ppo_kwargs(preset: Preset, freq: float, episode_length: int) -> dict[str, An
         "num_eval_envs": preset.num_eval_envs,
         "deterministic_eval": True,
         "seed": preset.seed,
+        "learning_rate_schedule": preset.learning_rate_schedule,
+        "desired_kl": preset.desired_kl,
     }
 
 
 def network_kwargs(preset: Preset) -> dict[str, Any]:
     """Keyword arguments of brax ``make_ppo_networks`` that the preset fixes."""
     return {"policy_hidden_layer_sizes": tuple(preset.policy_hidden),
-            "value_hidden_layer_sizes": tuple(preset.value_hidden)}
+            "value_hidden_layer_sizes": tuple(preset.value_hidden),
+            "distribution_type": preset.action_distribution,
+            # brax's "scalar" std is used as it is (softplus only under tanh):
+            # a normal policy's std must live in log space to stay positive.
+            "noise_std_type": "log" if preset.action_distribution == "normal" else "scalar",
+            "init_noise_std": preset.init_noise_std}

@@ -29,7 +29,14 @@ import jax
 import numpy as np
 
 from train import checkpoints
-from train.presets import Preset, get_preset, network_kwargs, ppo_kwargs
+from train.presets import (
+    ACTION_DISTRIBUTIONS,
+    LR_SCHEDULES,
+    Preset,
+    get_preset,
+    network_kwargs,
+    ppo_kwargs,
+)
 
 __all__ = ["RunConfig", "TrainResult", "train", "make_env", "keep_metric_keys", "default_out",
            "load_run_config"]
@@ -92,7 +99,8 @@ def _env_has_field(task: str, field: str) -> bool:
 
 def _check_preset(p: Preset) -> None:
     positive = ("trajectories", "num_envs", "batch_size", "num_minibatches", "unroll_length",
-                "num_updates_per_batch", "learning_rate", "horizon_seconds", "num_eval_envs")
+                "num_updates_per_batch", "learning_rate", "horizon_seconds", "num_eval_envs",
+                "init_noise_std", "desired_kl")
     for name in positive:
         value = getattr(p, name)
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -104,6 +112,12 @@ def _check_preset(p: Preset) -> None:
                          f"({p.batch_size} * {p.num_minibatches}), got {p.num_envs}")
     if p.max_seconds is not None and not p.max_seconds > 0:
         raise ValueError(f"preset.max_seconds must be > 0 or None, got {p.max_seconds!r}")
+    if p.action_distribution not in ACTION_DISTRIBUTIONS:
+        raise ValueError(f"preset.action_distribution must be one of {ACTION_DISTRIBUTIONS}, "
+                         f"got {p.action_distribution!r}")
+    if p.learning_rate_schedule not in LR_SCHEDULES:
+        raise ValueError(f"preset.learning_rate_schedule must be one of {LR_SCHEDULES}, "
+                         f"got {p.learning_rate_schedule!r}")
 
 
 def load_run_config(run: str | pathlib.Path) -> RunConfig:
