@@ -424,7 +424,8 @@ def test_config_validation_names_the_field():
 
 # The smoke preset must visibly learn (it is the README's main job): measured on
 # the 2-core CPU, the deterministic policy's average velocity rose from 0.30 to
-# 0.855 in 1.2M steps (earlier settings: 0.76-0.83); random actions give 0.41.
+# 0.872 in 1.2M steps (0.855 with the rate held; earlier settings 0.76-0.83);
+# random actions give 0.41.
 SMOKE_MIN_GAIN = 0.3
 
 

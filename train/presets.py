@@ -6,8 +6,8 @@ and the action mode, which come from the command line. Two presets:
 * ``smoke``: the README's main job. CPU, kinematic backend, about 4 minutes
   of training on a 2-core machine; it must visibly learn (the average
   normalized velocity of velocity maximization at 20 Hz rises from 0.30, the
-  initial deterministic policy, and 0.41, random actions, to 0.855 measured;
-  the paper's is 0.880).
+  initial deterministic policy, and 0.41, random actions, to about 0.87
+  measured, see the README; the paper's is 0.880).
 * ``paper``: the settings behind the reported results, for one GPU (H100
   class). Thousands of parallel environments; a wall-clock budget
   (``max_seconds``) stops training at the first evaluation past it, so that a
@@ -142,6 +142,9 @@ _SMOKE = Preset(
     num_eval_envs=64,
     policy_hidden=(64, 64),
     value_hidden=(128, 128),
+    # Session 10, same settings otherwise, 1.2M steps, two seeds: 0.872 and
+    # 0.861 with the adaptive rate, 0.855 and 0.828 with lr 3e-3 held.
+    learning_rate_schedule="ADAPTIVE_KL",
 )
 
 # The smoke settings scaled to one GPU: 16x the environments, 4x the
@@ -163,6 +166,9 @@ _PAPER = _SMOKE.replace(
     num_eval_envs=256,
     policy_hidden=(64, 64),
     value_hidden=(128, 128),
+    # The rate held at 3e-3, as in the one GPU run so far (0.884 at 20 Hz,
+    # README); the smoke preset's adaptive rate is untried on a GPU.
+    learning_rate_schedule=None,
 )
 
 PRESETS: dict[str, Preset] = {"smoke": _SMOKE, "paper": _PAPER}
