@@ -29,8 +29,8 @@ static double edge_residual(const jaxsafe_side *s, double dt, double mid, double
                             double acc) {
     double r;
     if (!side_clear(s, dt, mid, 0.0, 0.0, &r)) return NAN;
+    if (side_clear(s, dt, pos, vel, acc, &r)) return r; /* the whole ray is clear */
     double lo = 0.0, hi = 1.0;
-    if (side_clear(s, dt, mid + (pos - mid), vel, acc, &r)) return r;
     for (int k = 0; k < EDGE_BISECTIONS; ++k) {
         double m = 0.5 * (lo + hi);
         if (side_clear(s, dt, mid + m * (pos - mid), m * vel, m * acc, &r)) {
