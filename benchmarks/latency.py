@@ -9,8 +9,10 @@ Same run, same machine, one core, each call timed alone:
   the 7 iiwa joints, timing each call with ``clock_gettime``;
 * (b) the Python binding, 7 joints per call: ``jaxsafe.native.prepare(...)``
   once, then ``Prepared.range_with_status(pos, vel, acc)`` on 1-D float64
-  arrays (outputs allocated per call), timed with ``perf_counter_ns``; and,
-  for context, the module-level call with ``JointLimits`` (validation and
+  arrays (outputs allocated per call), timed with ``perf_counter_ns``;
+  ``Prepared.range_into`` on the same states, writing into output arrays the
+  caller keeps (a control loop's way: no allocation per call); and, for
+  context, the module-level call with ``JointLimits`` (validation and
   preparation every call, fewer calls);
 * (c) the reference library klimits 1.1.3, its raw 7-joint
   ``calculate_valid_acceleration_range`` on prepared float64 arrays;
@@ -118,6 +120,17 @@ def time_python(states, freq: float, calls: int) -> dict:
     return res
 
 
+def time_python_into(states, freq: float, calls: int) -> dict:
+    """(b) the prepared 7-joint call into caller-owned output arrays."""
+    dt = 1.0 / freq
+    prep = native.prepare(js.JointLimits.iiwa7(dt), dt)
+    lo, hi, status = np.empty(N_JOINTS), np.empty(N_JOINTS), np.empty(N_JOINTS, np.int32)
+    p, v, a = states
+    args = [(np.ascontiguousarray(p[k]), np.ascontiguousarray(v[k]), np.ascontiguousarray(a[k]),
+             lo, hi, status) for k in range(len(p))]
+    return _stats(_time_loop(prep.range_into, args, calls))
+
+
 def time_python_module(states, freq: float, calls: int) -> dict:
     """(b') the module-level call with JointLimits (validates and prepares every call)."""
     dt = 1.0 / freq
@@ -194,6 +207,8 @@ def main(argv=None) -> int:
             rows[f"C {opt} (jaxsafe_range_n, 7 joints)"] = time_c(
                 states, args.freq, args.calls, opt, pathlib.Path(tmp))
     rows["Python Prepared.range_with_status (7 joints)"] = time_python(
+        states, args.freq, args.calls)
+    rows["Python Prepared.range_into, kept outputs (7 joints)"] = time_python_into(
         states, args.freq, args.calls)
     rows["Python safe_acceleration_range_with_status(JointLimits) (7 joints)"] = \
         time_python_module(states, args.freq, args.module_calls)

@@ -130,6 +130,29 @@ def test_prepared_fast_path_equals_general_path_and_broadcasts():
         pos[0], vel[0], acc[0])[0], (5, 7)))
 
 
+def test_range_into_writes_the_fast_path_result_into_the_callers_arrays():
+    dt = 0.05
+    prep = native.prepare(js.JointLimits.iiwa7(dt), dt)
+    rng = np.random.default_rng(11)
+    pos, vel, acc = (rng.uniform(-1, 1, 7) * s for s in (2.0, 1.5, 7.0))
+    acc[2] = np.nan  # a flagged joint travels through the status array too
+    lo, hi, st = np.full(7, -1.0), np.full(7, -1.0), np.full(7, -1, np.int32)
+    assert prep.range_into(pos, vel, acc, lo, hi, st) is None
+    ref_lo, ref_hi, ref_st = prep.range_with_status(pos, vel, acc)
+    np.testing.assert_array_equal(lo, ref_lo)
+    np.testing.assert_array_equal(hi, ref_hi)
+    np.testing.assert_array_equal(st, ref_st)
+    assert st[2] != 0 and np.all(st[[0, 1, 3, 4, 5, 6]] == 0)
+    for name, args in (("lo", (pos, vel, acc, lo[:6].copy(), hi, st)),
+                       ("status", (pos, vel, acc, lo, hi, st.astype(np.int64))),
+                       ("vel", (pos, vel.astype(np.float32), acc, lo, hi, st))):
+        with pytest.raises(ValueError, match=name):
+            prep.range_into(*args)
+    with pytest.raises(ValueError, match="1-D prepared"):
+        native.prepare(js.JointLimits.iiwa7(dt), np.full((2, 7), dt)).range_into(
+            pos, vel, acc, lo, hi, st)
+
+
 def test_apply_maps_the_action_and_steps_in_place_like_the_library():
     dt = 0.1
     prep = native.prepare(js.JointLimits.iiwa7(dt), dt)

@@ -417,6 +417,16 @@ def test_config_validation_names_the_field():
                          preset_overrides={"learning_rate_schedule": "cosine"})
     with pytest.raises(ValueError, match="preset.init_noise_std"):
         RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"init_noise_std": 0})
+    with pytest.raises(ValueError, match="preset.policy_architecture"):
+        RunConfig.create("velocity_max", 20.0, "safe",
+                         preset_overrides={"policy_architecture": "transformer"})
+    with pytest.raises(ValueError, match="preset.action_distribution 'tanh_normal'"):
+        RunConfig.create("velocity_max", 20.0, "safe",
+                         preset_overrides={"policy_architecture": "per_joint",
+                                           "action_distribution": "normal"})
+    with pytest.raises(ValueError, match="ball_on_plate_in_place"):
+        RunConfig.create("ball_on_plate_in_place", 20.0, "safe",
+                         preset_overrides={"policy_architecture": "per_joint"})
     p = PRESETS["paper"]
     # Same horizon in seconds: gamma_240 ** 12 == gamma_20.
     assert discounting(p, 240.0) ** 12 == pytest.approx(discounting(p, 20.0), rel=1e-12)
@@ -463,12 +473,11 @@ def test_cpu_fusion_flag_only_where_xla_knows_it(monkeypatch):
 
 @pytest.mark.parametrize("distribution", ["tanh_normal", "normal"])
 def test_preset_action_distribution_builds_brax_policy(distribution):
-    from brax.training.agents.ppo import networks as ppo_networks
-
+    from train.networks import make_ppo_networks
     from train.presets import PRESETS, network_kwargs
 
     preset = PRESETS["smoke"].replace(action_distribution=distribution, init_noise_std=0.5)
-    net = ppo_networks.make_ppo_networks(5, 3, **network_kwargs(preset))
+    net = make_ppo_networks(5, 3, **network_kwargs(preset))
     params = net.policy_network.init(jax.random.PRNGKey(0))
     logits = net.policy_network.apply(None, params, jnp.ones((2, 5)))
     dist = net.parametric_action_distribution.create_dist(logits)
@@ -479,3 +488,32 @@ def test_preset_action_distribution_builds_brax_policy(distribution):
     # tanh_normal squashes into (-1, 1); normal does not (the env clips).
     act = net.parametric_action_distribution.postprocess(jnp.full((3,), 2.0))
     assert (float(act[0]) < 1.0) == (distribution == "tanh_normal")
+
+
+def test_per_joint_policy_acts_on_each_joint_from_its_own_entries():
+    from train.networks import make_ppo_networks, per_joint_layout
+    from train.presets import PRESETS, network_kwargs
+
+    n, blocks = 7, 5
+    obs_size = blocks * n + 1  # velocity maximization's layout
+    assert per_joint_layout(obs_size, n) == (blocks, 1)
+    preset = PRESETS["smoke"].replace(policy_architecture="per_joint")
+    net = make_ppo_networks(obs_size, n, **network_kwargs(preset))
+    params = net.policy_network.init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4, obs_size))
+    out = np.asarray(net.policy_network.apply(None, params, obs))
+    assert out.shape == (4, 2 * n)
+    # Joint 3's entries (one per block) move joint 3's location and scale only.
+    moved = obs.at[:, 3 + n * np.arange(blocks)].add(0.7)
+    delta = np.abs(np.asarray(net.policy_network.apply(None, params, moved)) - out)
+    changed = delta.max(axis=0) > 0
+    assert changed[3] and changed[3 + n] and changed.sum() == 2
+    # The global entry (the episode fraction) reaches every joint.
+    glob = np.abs(np.asarray(net.policy_network.apply(None, params, obs.at[:, -1].add(0.7)))
+                  - out).max(axis=0)
+    assert np.all(glob > 0)
+    # Same weights for every joint: one hidden layer set, sized by the preset.
+    kernels = [x.shape for x in jax.tree_util.tree_leaves(params) if x.ndim == 2]
+    assert kernels[0] == (blocks + 1 + n, preset.policy_hidden[0]) and kernels[-1][1] == 2
+    with pytest.raises(ValueError, match="cannot hold"):
+        make_ppo_networks(5, n, **network_kwargs(preset))

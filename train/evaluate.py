@@ -84,12 +84,14 @@ def load_policy(folder: str | pathlib.Path, config: RunConfig, observation_size:
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
+    from train import networks as train_networks
+
     params, manifest = checkpoints.load(folder)
     normalize = (running_statistics.normalize if config.preset.normalize_observations
                  else (lambda x, y: x))
-    network = ppo_networks.make_ppo_networks(observation_size, action_size,
-                                             preprocess_observations_fn=normalize,
-                                             **network_kwargs(config.preset))
+    network = train_networks.make_ppo_networks(observation_size, action_size,
+                                               preprocess_observations_fn=normalize,
+                                               **network_kwargs(config.preset))
     inference = ppo_networks.make_inference_fn(network)(params, deterministic=deterministic)
     return (lambda key, obs: inference(obs, key)[0]), manifest
 

@@ -27,11 +27,14 @@ import math
 from typing import Any
 
 __all__ = ["Preset", "PRESETS", "get_preset", "ppo_kwargs", "network_kwargs",
-           "num_timesteps", "ACTION_DISTRIBUTIONS", "LR_SCHEDULES"]
+           "num_timesteps", "ACTION_DISTRIBUTIONS", "LR_SCHEDULES", "POLICY_ARCHITECTURES"]
 
 
 ACTION_DISTRIBUTIONS = ("tanh_normal", "normal")
 LR_SCHEDULES = (None, "ADAPTIVE_KL")
+POLICY_ARCHITECTURES = ("mlp", "per_joint")  # train/networks.py
+# The tasks whose observation has the per-joint layout that "per_joint" reads.
+PER_JOINT_TASKS = ("velocity_max",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +65,9 @@ class Preset:
     ``"tanh_normal"`` policy outputs its std from the network, state by
     state, and ignores it). ``learning_rate_schedule``: ``None`` (constant) or
     ``"ADAPTIVE_KL"`` (brax: the rate adapts to keep the KL per update near
-    ``desired_kl``).
+    ``desired_kl``). ``policy_architecture``: ``"mlp"`` (brax's) or
+    ``"per_joint"`` (one MLP shared by the joints, :mod:`train.networks`;
+    tanh-normal policies on velocity maximization's observation layout).
     """
 
     description: str
@@ -91,6 +96,7 @@ class Preset:
     init_noise_std: float = 1.0
     learning_rate_schedule: str | None = None
     desired_kl: float = 0.01
+    policy_architecture: str = "mlp"
 
     def replace(self, **changes: Any) -> Preset:
         """A copy with ``changes`` applied (``ValueError`` for an unknown field)."""
@@ -219,11 +225,12 @@ def ppo_kwargs(preset: Preset, freq: float, episode_length: int) -> dict[str, An
 
 
 def network_kwargs(preset: Preset) -> dict[str, Any]:
-    """Keyword arguments of brax ``make_ppo_networks`` that the preset fixes."""
+    """Keyword arguments of :func:`train.networks.make_ppo_networks` that the preset fixes."""
     return {"policy_hidden_layer_sizes": tuple(preset.policy_hidden),
             "value_hidden_layer_sizes": tuple(preset.value_hidden),
             "distribution_type": preset.action_distribution,
             # brax's "scalar" std is used as it is (softplus only under tanh):
             # a normal policy's std must live in log space to stay positive.
             "noise_std_type": "log" if preset.action_distribution == "normal" else "scalar",
-            "init_noise_std": preset.init_noise_std}
+            "init_noise_std": preset.init_noise_std,
+            "policy_architecture": preset.policy_architecture}

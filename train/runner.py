@@ -32,6 +32,8 @@ from train import checkpoints
 from train.presets import (
     ACTION_DISTRIBUTIONS,
     LR_SCHEDULES,
+    PER_JOINT_TASKS,
+    POLICY_ARCHITECTURES,
     Preset,
     get_preset,
     network_kwargs,
@@ -72,6 +74,9 @@ class RunConfig:
         base = get_preset(preset)
         chosen = base.replace(**(preset_overrides or {}))
         _check_preset(chosen)
+        if chosen.policy_architecture == "per_joint" and task not in PER_JOINT_TASKS:
+            raise ValueError(f"preset.policy_architecture 'per_joint' reads the observation "
+                             f"layout of {PER_JOINT_TASKS}, not of task {task!r}")
         env = {"freq": float(freq), "action_mode": action_mode}
         if chosen.backend is not None and _env_has_field(task, "backend"):
             env["backend"] = chosen.backend
@@ -115,6 +120,12 @@ def _check_preset(p: Preset) -> None:
     if p.action_distribution not in ACTION_DISTRIBUTIONS:
         raise ValueError(f"preset.action_distribution must be one of {ACTION_DISTRIBUTIONS}, "
                          f"got {p.action_distribution!r}")
+    if p.policy_architecture not in POLICY_ARCHITECTURES:
+        raise ValueError(f"preset.policy_architecture must be one of {POLICY_ARCHITECTURES}, "
+                         f"got {p.policy_architecture!r}")
+    if p.policy_architecture == "per_joint" and p.action_distribution != "tanh_normal":
+        raise ValueError("preset.policy_architecture 'per_joint' needs "
+                         "preset.action_distribution 'tanh_normal'")
     if p.learning_rate_schedule not in LR_SCHEDULES:
         raise ValueError(f"preset.learning_rate_schedule must be one of {LR_SCHEDULES}, "
                          f"got {p.learning_rate_schedule!r}")
@@ -261,9 +272,9 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     ``max_devices`` limits the local devices used (default: all of them).
     """
     from brax.training.agents.ppo import checkpoint as ppo_checkpoint
-    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
+    from train import networks as train_networks
     from train.compat import install_device_put_replicated
 
     out = pathlib.Path(out).resolve()
@@ -305,7 +316,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     logger = _Logger(out, total, start_step, wall_before, progress)
 
     net_kwargs = network_kwargs(config.preset)
-    network_factory = functools.partial(ppo_networks.make_ppo_networks, **net_kwargs)
+    network_factory = functools.partial(train_networks.make_ppo_networks, **net_kwargs)
     net_config = ppo_checkpoint.network_config(
         observation_size=env.observation_size, action_size=env.action_size,
         normalize_observations=config.preset.normalize_observations,

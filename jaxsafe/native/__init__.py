@@ -20,7 +20,9 @@ Two ways to call it:
   returns a :class:`Prepared`, whose :meth:`Prepared.range` /
   :meth:`Prepared.range_with_status` are the low-latency path for a control
   loop (a 1-D C-contiguous float64 state of the prepared length goes straight
-  to C; anything else is converted and broadcast first).
+  to C; anything else is converted and broadcast first), and
+  :meth:`Prepared.range_into` writes into arrays the caller keeps, sparing
+  the three allocations of a call (about 0.4 us on the 2-core CPU).
 
 The computation is always float64 (float32 inputs are widened); outputs are
 float64 arrays and an int32 status (:class:`jaxsafe.Status` bits).
@@ -91,6 +93,19 @@ class Prepared:
         """``(acc_lo, acc_hi)``; see :meth:`range_with_status`."""
         lo, hi, _ = self.range_with_status(pos, vel, acc)
         return lo, hi
+
+    def range_into(self, pos, vel, acc, lo, hi, status) -> None:
+        """:meth:`range_with_status` written into caller-owned arrays (no allocation).
+
+        For a control loop that keeps its buffers: ``pos``, ``vel``, ``acc``
+        1-D C-contiguous float64 of the prepared length, ``lo`` and ``hi``
+        writable float64 and ``status`` writable int32 of that length (1-D
+        prepared limits only). ``ValueError`` naming the first array that does
+        not fit; nothing is converted, so nothing is copied.
+        """
+        if not self._fast:
+            raise ValueError(f"range_into needs 1-D prepared limits, got shape {self.shape}")
+        _native._range_into(self._buf, pos, vel, acc, lo, hi, status, True)
 
     def apply(self, pos, vel, acc, action, lo, hi) -> None:
         """Advance a state one decision step in place through its range (C loop).

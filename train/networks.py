@@ -1,0 +1,115 @@
+"""The PPO networks of a preset: brax's, or a policy shared across joints.
+
+``policy_architecture`` (a preset field) picks the policy network:
+
+* ``"mlp"``: brax's ``make_ppo_networks`` unchanged (one MLP over the whole
+  observation);
+* ``"per_joint"``: one small MLP applied to every joint with the same
+  weights. Its input for joint ``j`` is that joint's entries of the
+  observation's per-joint blocks, the global entries after them, and a
+  one-hot of ``j`` (so joints with other limits can still act differently);
+  it outputs the joint's two parameters of brax's tanh-normal distribution
+  (location and scale). The value network stays brax's MLP.
+
+The per-joint policy needs the observation laid out as ``K`` blocks of
+``n_joints`` entries (one entry per joint each) followed by ``G`` global
+entries, ``K = obs_size // n_joints``: velocity maximization's layout (position,
+velocity, acceleration and the two range ends per joint, then the episode
+fraction: ``K = 5, G = 1``). Velocity maximization's optimal policy acts on
+each joint from that joint's state and range alone (``train/reference.py``),
+which this architecture can express with 7 times the data per weight.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from brax.training import networks as brax_networks
+from brax.training import types
+from brax.training.agents.ppo import networks as ppo_networks
+from flax import linen
+
+from train.presets import POLICY_ARCHITECTURES
+
+__all__ = ["make_ppo_networks", "per_joint_layout"]
+
+
+def per_joint_layout(obs_size: int, n_joints: int) -> tuple[int, int]:
+    """``(K, G)``: per-joint blocks and global entries of a flat observation."""
+    if n_joints <= 0 or obs_size < n_joints:
+        raise ValueError(f"per_joint policy: observation of {obs_size} entries cannot hold "
+                         f"a block of {n_joints} joints")
+    blocks = obs_size // n_joints
+    return blocks, obs_size - blocks * n_joints
+
+
+class _PerJointMLP(linen.Module):
+    """``(..., obs_size) -> (..., 2 n_joints)``: [locations, scales], brax's order."""
+
+    n_joints: int
+    hidden: Sequence[int]
+    activation: Any = linen.swish
+
+    @linen.compact
+    def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
+        n = self.n_joints
+        blocks, n_global = per_joint_layout(obs.shape[-1], n)
+        lead = obs.shape[:-1]
+        per = obs[..., :blocks * n].reshape(*lead, blocks, n)
+        per = jnp.swapaxes(per, -1, -2)  # (..., n, K)
+        glob = jnp.broadcast_to(obs[..., None, blocks * n:], (*lead, n, n_global))
+        ident = jnp.broadcast_to(jnp.eye(n, dtype=obs.dtype), (*lead, n, n))
+        x = jnp.concatenate([per, glob, ident], axis=-1)
+        x = brax_networks.MLP(layer_sizes=[*self.hidden, 2], activation=self.activation,
+                              kernel_init=jax.nn.initializers.lecun_uniform())(x)
+        return jnp.concatenate([x[..., 0], x[..., 1]], axis=-1)
+
+
+def _flat_size(obs_size: types.ObservationSize) -> int:
+    """An int from brax's observation size (an int, a shape, or a dict with "state")."""
+    if isinstance(obs_size, Mapping):
+        obs_size = obs_size["state"]
+    if isinstance(obs_size, tuple):
+        if len(obs_size) != 1:
+            raise ValueError(f"per_joint policy: needs a flat observation, got shape {obs_size}")
+        obs_size = obs_size[0]
+    return int(obs_size)
+
+
+def _per_joint_policy(obs_size: types.ObservationSize, action_size: int, preprocess, hidden,
+                      activation) -> brax_networks.FeedForwardNetwork:
+    obs_size = _flat_size(obs_size)
+    per_joint_layout(obs_size, action_size)  # eager check
+    module = _PerJointMLP(n_joints=action_size, hidden=tuple(hidden), activation=activation)
+
+    def apply(processor_params, policy_params, obs):
+        return module.apply(policy_params, preprocess(obs, processor_params))
+
+    def init(key):
+        return module.init(key, jnp.zeros((1, obs_size)))
+
+    return brax_networks.FeedForwardNetwork(init=init, apply=apply)
+
+
+def make_ppo_networks(observation_size: int, action_size: int,
+                      preprocess_observations_fn: types.PreprocessObservationFn
+                      = types.identity_observation_preprocessor,
+                      *, policy_architecture: str = "mlp",
+                      **kwargs: Any) -> ppo_networks.PPONetworks:
+    """brax's ``make_ppo_networks`` (same arguments) with the policy ``policy_architecture``."""
+    nets = ppo_networks.make_ppo_networks(observation_size, action_size,
+                                          preprocess_observations_fn, **kwargs)
+    if policy_architecture == "mlp":
+        return nets
+    if policy_architecture != "per_joint":
+        raise ValueError(f"policy_architecture must be one of {POLICY_ARCHITECTURES}, "
+                         f"got {policy_architecture!r}")
+    if kwargs.get("distribution_type", "tanh_normal") != "tanh_normal":
+        raise ValueError("policy_architecture 'per_joint' needs the tanh_normal distribution")
+    policy = _per_joint_policy(observation_size, action_size, preprocess_observations_fn,
+                               kwargs.get("policy_hidden_layer_sizes", (32,) * 4),
+                               kwargs.get("activation", linen.swish))
+    return nets.replace(policy_network=policy)
