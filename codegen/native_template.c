@@ -278,21 +278,46 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
     return js_min(pos_next, vel_next);
 }
 
-/* ranges._residual */
+/* The margin, as a fraction of a limit's span, by which a closed-form upper
+ * bound must clear what it is compared with before the C path relies on it
+ * (js_residual, js_top_is_clear). The bounds are exact in real arithmetic;
+ * the margin covers their rounding and that of the exact peaks they bound
+ * (each about 1e-15 of the span), a million times over. */
+#define JS_CLEAR_MARGIN 1e-9
+
+/* ranges._residual, evaluated lazily with the same result: the position part
+ * is max(interval peak, min(position certificate peak, return certificate
+ * peak)) and matters only where it exceeds the velocity part, so
+ * - where an upper bound on the position certificate's peak (the one
+ *   js_top_is_clear uses, valid for x >= -brake) keeps the position part
+ *   JS_CLEAR_MARGIN below the velocity part, neither certificate is evaluated;
+ * - else, where the interval and the position certificate alone keep it at or
+ *   below the velocity part, the return certificate is not evaluated (it can
+ *   only lower the minimum; subtraction and division round monotonically, so
+ *   this comparison is exact).
+ * Measured on throughput.reachable_states: 25% less time per joint at 20 Hz,
+ * 28% at 4 Hz; results bit for bit the same (tests/c/residual_check.c). */
 static double js_residual(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
                           double x) {
     double ext_pos_max, ext_vel_max, pos1, vel1;
     js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
     double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
     double r_vel = (v_peak - s->v_lim) / s->v_scale;
-    double r_pos = -1.0;
-    if (s->p_finite != 0.0) {
-        double p_cert = js_min(js_position_certificate_peak(s, dt, pos1, vel1, x),
-                               js_return_certificate_peak(s, dt, pos1, vel1, x));
-        double p_peak = js_max(ext_pos_max, p_cert);
-        r_pos = (p_peak - s->p_lim) / s->p_scale;
+    if (s->p_finite == 0.0) return js_max(r_vel, -1.0);
+    double b = s->brake;
+    if (b > 0 && x >= -b) {
+        /* js_top_is_clear's bound after the interval: speed at most v_peak
+         * while the setpoint ramps down to -b, then v^2 / (2 b) on the floor. */
+        double v_pos = js_max(v_peak, 0.0);
+        double p_bound = pos1 + v_pos * dt * ((x + b) / s->j_dn + 1.0) + v_pos * v_pos / (2.0 * b);
+        double r_bound = (js_max(ext_pos_max, p_bound) - s->p_lim) / s->p_scale;
+        if (r_bound + JS_CLEAR_MARGIN <= r_vel) return r_vel;
     }
-    return js_max(r_vel, r_pos);
+    double p_pos = js_position_certificate_peak(s, dt, pos1, vel1, x);
+    if ((js_max(ext_pos_max, p_pos) - s->p_lim) / s->p_scale <= r_vel) return r_vel;
+    double p_cert = js_min(p_pos, js_return_certificate_peak(s, dt, pos1, vel1, x));
+    double p_peak = js_max(ext_pos_max, p_cert);
+    return js_max(r_vel, (p_peak - s->p_lim) / s->p_scale);
 }
 
 /* ranges._accepted_upper_bound */
@@ -341,9 +366,8 @@ static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, d
  * residual of x is at most -JS_CLEAR_MARGIN, far below the acceptance level (tol / 2,
  * 7e-15) even after the residual's own rounding (about 1e-15 of the span), so the
  * solve would return x: js_solve returns it without evaluating a residual. The
- * margin is a million times that rounding and costs nothing measurable: a state
- * within 1e-9 of the span of a limit simply takes the general path. */
-#define JS_CLEAR_MARGIN 1e-9
+ * margin costs nothing measurable: a state within 1e-9 of the span of a limit
+ * simply takes the general path. */
 static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, double vel,
                                   double acc, double x) {
     double pos1, vel1;

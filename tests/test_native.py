@@ -285,22 +285,45 @@ def _clear_margin() -> float:
     return float(re.search(r"#define JS_CLEAR_MARGIN (\S+)", text).group(1))
 
 
-def test_quick_top_test_only_passes_clearly_accepted_tops(reference, tmp_path):
-    # js_top_is_clear returns a side's top before any residual is evaluated;
-    # its bounds must hold on every state, most of all at the edge of the
-    # region it accepts (tests/c/top_clear_check.c finds that edge).
-    exe = tmp_path / "top_clear_check"
-    subprocess.run([_cc(), "-O2", "-std=c99", f"-I{ROOT / 'jaxsafe' / 'native'}",
-                    str(ROOT / "tests" / "c" / "top_clear_check.c"), "-lm", "-o", str(exe)],
-                   check=True)
-    ref = reference
+def _records(ref) -> bytes:
+    """The reference states as tests/c/*_check.c read them: 12 doubles each."""
     n = ref["pos"].size
     rec = np.concatenate([ref["lim"].reshape(n, 8),
                           np.broadcast_to(ref["dt"][:, None], ref["pos"].shape).reshape(n, 1),
                           ref["pos"].reshape(n, 1), ref["vel"].reshape(n, 1),
                           ref["acc"].reshape(n, 1)], axis=1)
-    out = subprocess.run([str(exe)], input=np.ascontiguousarray(rec).tobytes(),
-                         capture_output=True, check=True).stdout
+    return np.ascontiguousarray(rec).tobytes()
+
+
+def _check_program(name: str, tmp_path) -> pathlib.Path:
+    exe = tmp_path / name
+    subprocess.run([_cc(), "-O2", "-std=c99", f"-I{ROOT / 'jaxsafe' / 'native'}",
+                    str(ROOT / "tests" / "c" / f"{name}.c"), "-lm", "-o", str(exe)],
+                   check=True)
+    return exe
+
+
+def test_lazy_residual_equals_the_full_residual(reference, tmp_path):
+    # js_residual skips the position certificates where they cannot change the
+    # result; on a grid of setpoints over every side's [bottom, top] it must
+    # give the same double as the residual evaluated in full, and both
+    # shortcuts must actually be taken (else the check checks nothing; on this
+    # grid the bound decides about 40% of the setpoints, the return certificate
+    # skip 3.5%: in the solver's iterations, near the root, the skip is common).
+    out = subprocess.run([str(_check_program("residual_check", tmp_path))],
+                         input=_records(reference), capture_output=True, check=True).stdout
+    evals, mismatches, bound, ret = np.loadtxt(out.decode().splitlines()).T
+    assert mismatches.sum() == 0
+    assert bound.sum() > 0.1 * evals.sum() and ret.sum() > 0.01 * evals.sum()
+
+
+def test_quick_top_test_only_passes_clearly_accepted_tops(reference, tmp_path):
+    # js_top_is_clear returns a side's top before any residual is evaluated;
+    # its bounds must hold on every state, most of all at the edge of the
+    # region it accepts (tests/c/top_clear_check.c finds that edge).
+    out = subprocess.run([str(_check_program("top_clear_check", tmp_path))],
+                         input=_records(reference), capture_output=True, check=True).stdout
+    ref = reference
     clear, r_top, r_edge = np.loadtxt(out.decode().splitlines()).T
     clear = clear.astype(bool)
     margin = _clear_margin()
