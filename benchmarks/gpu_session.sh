@@ -14,7 +14,8 @@
 # baselines at 20 Hz, 110 s each), soft240 / hard240 (the same at 240 Hz),
 # bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
 # bop_in_place@F / bop_on_plate@F for F in 240, 120, 2.5; sweep:NAME:FIELD=VALUE/...
-# (a 20 Hz PPO settings variant). Stages may run in parallel on one GPU: give
+# (a 20 Hz PPO settings variant). Stages may run in parallel on one GPU
+# (benchmarks/gpu_parallel.sh does it): give
 # each invocation its own OUT and XLA_PYTHON_CLIENT_MEM_FRACTION.
 set -u
 OUT=${OUT:-/tmp/out}
