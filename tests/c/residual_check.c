@@ -2,8 +2,7 @@
  * evaluated in full, as ranges._residual writes it (tests/test_native.py).
  *
  * Includes the generated source, so that its static functions are visible.
- * Reads records of 12 doubles from stdin (8 limits in jaxsafe_limits order,
- * dt, pos, vel, acc). For each record and side (upper, then the mirrored
+ * Reads records (records.h) from stdin. For each record and side (upper, then the mirrored
  * lower) it evaluates both residuals at GRID setpoints evenly spaced over the
  * side's jerk-feasible [bottom, top], and writes one line
  * "evaluations mismatches bound_skips return_skips": how many setpoints, how
@@ -14,6 +13,7 @@
 #include <string.h>
 
 #include "jaxsafe.c"
+#include "records.h"
 
 #define GRID 33
 
@@ -55,12 +55,10 @@ static int shortcut(const jaxsafe_side *s, double dt, double pos, double vel, do
 }
 
 int main(void) {
-    double rec[12];
-    while (fread(rec, sizeof(double), 12, stdin) == 12) {
-        jaxsafe_limits lim = {rec[0], rec[1], rec[2], rec[3], rec[4], rec[5], rec[6], rec[7]};
-        double dt = rec[8], pos = rec[9], vel = rec[10], acc = rec[11];
-        jaxsafe_prepared p;
-        if (jaxsafe_prepare(&lim, dt, &p) != 0) return 2;
+    check_record r;
+    while (next_record(&r)) {
+        const jaxsafe_prepared p = r.prep;
+        double dt = r.dt, pos = r.pos, vel = r.vel, acc = r.acc;
         const jaxsafe_side *sides[2] = {&p.upper, &p.lower};
         for (int k = 0; k < 2; ++k) {
             const jaxsafe_side *s = sides[k];

@@ -1,8 +1,7 @@
 /* Checks the C path's quick test js_top_is_clear (tests/test_native.py).
  *
  * Includes the generated source, so that its static functions are visible.
- * Reads records of 12 doubles from stdin (8 limits in jaxsafe_limits order,
- * dt, pos, vel, acc) and writes, per record and side (upper, then the
+ * Reads records (records.h) from stdin and writes, per record and side (upper, then the
  * mirrored lower), one line "clear r_top r_edge":
  *   clear:  1 if js_top_is_clear accepts the side's top setpoint;
  *   r_top:  the residual (ranges._residual) of that top;
@@ -14,6 +13,7 @@
 #include <stdio.h>
 
 #include "jaxsafe.c"
+#include "records.h"
 
 #define EDGE_BISECTIONS 60
 
@@ -44,12 +44,11 @@ static double edge_residual(const jaxsafe_side *s, double dt, double mid, double
 }
 
 int main(void) {
-    double rec[12];
-    while (fread(rec, sizeof(double), 12, stdin) == 12) {
-        jaxsafe_limits lim = {rec[0], rec[1], rec[2], rec[3], rec[4], rec[5], rec[6], rec[7]};
-        double dt = rec[8], pos = rec[9], vel = rec[10], acc = rec[11];
-        jaxsafe_prepared p;
-        if (jaxsafe_prepare(&lim, dt, &p) != 0) return 2;
+    check_record r;
+    while (next_record(&r)) {
+        const jaxsafe_limits lim = r.lim;
+        const jaxsafe_prepared p = r.prep;
+        double dt = r.dt, pos = r.pos, vel = r.vel, acc = r.acc;
         double mid = isfinite(lim.pos_min + lim.pos_max) ? 0.5 * (lim.pos_min + lim.pos_max) : pos;
         const jaxsafe_side *sides[2] = {&p.upper, &p.lower};
         for (int k = 0; k < 2; ++k) {
