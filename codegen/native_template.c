@@ -295,8 +295,8 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
  *   below the velocity part, the return certificate is not evaluated (it can
  *   only lower the minimum; subtraction and division round monotonically, so
  *   this comparison is exact).
- * Measured on throughput.reachable_states: 25% less time per joint at 20 Hz,
- * 28% at 4 Hz; results bit for bit the same (tests/c/residual_check.c). */
+ * Measured on throughput.reachable_states: 28% less time per joint at 20 Hz,
+ * 32% at 10 Hz, 27% at 4 Hz; results bit for bit the same (tests/c/residual_check.c). */
 static double js_residual(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
                           double x) {
     double ext_pos_max, ext_vel_max, pos1, vel1;
