@@ -108,13 +108,19 @@ def _time_loop(call, args_list, calls: int) -> np.ndarray:
     return ns
 
 
-def time_python(states, freq: float, calls: int) -> dict:
-    """(b) the binding's prepared 7-joint call."""
+def _prepared_state_args(states, freq: float):
+    """The prepared iiwa limits and each state as three 1-D C-contiguous arrays."""
     dt = 1.0 / freq
     prep = native.prepare(js.JointLimits.iiwa7(dt), dt)
     p, v, a = states
     args = [(np.ascontiguousarray(p[k]), np.ascontiguousarray(v[k]), np.ascontiguousarray(a[k]))
             for k in range(len(p))]
+    return prep, args
+
+
+def time_python(states, freq: float, calls: int) -> dict:
+    """(b) the binding's prepared 7-joint call."""
+    prep, args = _prepared_state_args(states, freq)
     res = _stats(_time_loop(prep.range_with_status, args, calls))
     res["timer_overhead_us"] = _timer_overhead_ns() / 1e3
     return res
@@ -122,13 +128,9 @@ def time_python(states, freq: float, calls: int) -> dict:
 
 def time_python_into(states, freq: float, calls: int) -> dict:
     """(b) the prepared 7-joint call into caller-owned output arrays."""
-    dt = 1.0 / freq
-    prep = native.prepare(js.JointLimits.iiwa7(dt), dt)
-    lo, hi, status = np.empty(N_JOINTS), np.empty(N_JOINTS), np.empty(N_JOINTS, np.int32)
-    p, v, a = states
-    args = [(np.ascontiguousarray(p[k]), np.ascontiguousarray(v[k]), np.ascontiguousarray(a[k]),
-             lo, hi, status) for k in range(len(p))]
-    return _stats(_time_loop(prep.range_into, args, calls))
+    prep, args = _prepared_state_args(states, freq)
+    outs = (np.empty(N_JOINTS), np.empty(N_JOINTS), np.empty(N_JOINTS, np.int32))
+    return _stats(_time_loop(prep.range_into, [(*a, *outs) for a in args], calls))
 
 
 def time_python_module(states, freq: float, calls: int) -> dict:

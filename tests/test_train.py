@@ -405,25 +405,18 @@ def test_config_validation_names_the_field():
         RunConfig.create("velocity_max", -1.0, "safe")
     with pytest.raises(ValueError, match="preset"):
         RunConfig.create("velocity_max", 20.0, "safe", preset="nope")
-    with pytest.raises(ValueError, match="num_envs"):
-        RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"num_envs": 3})
-    with pytest.raises(ValueError, match="unknown field"):
-        RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"lr": 1.0})
-    with pytest.raises(ValueError, match="preset.action_distribution"):
-        RunConfig.create("velocity_max", 20.0, "safe",
-                         preset_overrides={"action_distribution": "beta"})
-    with pytest.raises(ValueError, match="preset.learning_rate_schedule"):
-        RunConfig.create("velocity_max", 20.0, "safe",
-                         preset_overrides={"learning_rate_schedule": "cosine"})
-    with pytest.raises(ValueError, match="preset.init_noise_std"):
-        RunConfig.create("velocity_max", 20.0, "safe", preset_overrides={"init_noise_std": 0})
-    with pytest.raises(ValueError, match="preset.policy_architecture"):
-        RunConfig.create("velocity_max", 20.0, "safe",
-                         preset_overrides={"policy_architecture": "transformer"})
-    with pytest.raises(ValueError, match="preset.action_distribution 'tanh_normal'"):
-        RunConfig.create("velocity_max", 20.0, "safe",
-                         preset_overrides={"policy_architecture": "per_joint",
-                                           "action_distribution": "normal"})
+    # Preset overrides, each with the text its error must name.
+    for overrides, field in (
+            ({"num_envs": 3}, "num_envs"),
+            ({"lr": 1.0}, "unknown field"),
+            ({"action_distribution": "beta"}, "preset.action_distribution"),
+            ({"learning_rate_schedule": "cosine"}, "preset.learning_rate_schedule"),
+            ({"init_noise_std": 0}, "preset.init_noise_std"),
+            ({"policy_architecture": "transformer"}, "preset.policy_architecture"),
+            ({"policy_architecture": "per_joint", "action_distribution": "normal"},
+             "preset.action_distribution 'tanh_normal'")):
+        with pytest.raises(ValueError, match=field):
+            RunConfig.create("velocity_max", 20.0, "safe", preset_overrides=overrides)
     with pytest.raises(ValueError, match="ball_on_plate_in_place"):
         RunConfig.create("ball_on_plate_in_place", 20.0, "safe",
                          preset_overrides={"policy_architecture": "per_joint"})

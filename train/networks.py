@@ -94,7 +94,7 @@ def _per_joint_policy(obs_size: types.ObservationSize, action_size: int, preproc
     return brax_networks.FeedForwardNetwork(init=init, apply=apply)
 
 
-def make_ppo_networks(observation_size: int, action_size: int,
+def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
                       preprocess_observations_fn: types.PreprocessObservationFn
                       = types.identity_observation_preprocessor,
                       *, policy_architecture: str = "mlp",

@@ -352,6 +352,17 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
     return js_min(pos_next, vel_next);
 }
 
+/* An upper bound on the position certificate's peak after the interval, for
+ * x >= -brake (brake > 0), given a bound v_peak on its velocity: at most
+ * max(v_peak, 0) per second while the setpoint ramps from x down to -brake (at
+ * most (x + brake) / j_dn + 1 intervals), then v^2 / (2 brake) on the floor.
+ * (js_residual and js_top_is_clear.) */
+static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, double pos1,
+                                            double v_peak, double x) {
+    double b = s->brake, v = js_max(v_peak, 0.0);
+    return pos1 + v * dt * ((x + b) / s->j_dn + 1.0) + v * v / (2.0 * b);
+}
+
 /* The margin, as a fraction of a limit's span, by which a closed-form upper
  * bound must clear what it is compared with before the C path relies on it
  * (js_residual, js_top_is_clear). The bounds are exact in real arithmetic;
@@ -362,8 +373,8 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
 /* ranges._residual, evaluated lazily with the same result: the position part
  * is max(interval peak, min(position certificate peak, return certificate
  * peak)) and matters only where it exceeds the velocity part, so
- * - where an upper bound on the position certificate's peak (the one
- *   js_top_is_clear uses, valid for x >= -brake) keeps the position part
+ * - where an upper bound on the position certificate's peak
+ *   (js_position_peak_bound, valid for x >= -brake) keeps the position part
  *   JS_CLEAR_MARGIN below the velocity part, neither certificate is evaluated;
  * - else, where the interval and the position certificate alone keep it at or
  *   below the velocity part, the return certificate is not evaluated (it can
@@ -380,10 +391,7 @@ static double js_residual(const jaxsafe_side *s, double dt, double pos, double v
     if (s->p_finite == 0.0) return js_max(r_vel, -1.0);
     double b = s->brake;
     if (b > 0 && x >= -b) {
-        /* js_top_is_clear's bound after the interval: speed at most v_peak
-         * while the setpoint ramps down to -b, then v^2 / (2 b) on the floor. */
-        double v_pos = js_max(v_peak, 0.0);
-        double p_bound = pos1 + v_pos * dt * ((x + b) / s->j_dn + 1.0) + v_pos * v_pos / (2.0 * b);
+        double p_bound = js_position_peak_bound(s, dt, pos1, v_peak, x);
         double r_bound = (js_max(ext_pos_max, p_bound) - s->p_lim) / s->p_scale;
         if (r_bound + JS_CLEAR_MARGIN <= r_vel) return r_vel;
     }
@@ -454,10 +462,8 @@ static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, 
     if (s->p_finite == 0.0) return 1;
     double b = s->brake;
     if (!(b > 0) || !(x >= -b)) return 0;
-    double v_pos = js_max(v_peak, 0.0);
     double p_peak = js_max(pos + dt * js_max(v_int, 0.0),
-                           pos1 + v_pos * dt * ((x + b) / s->j_dn + 1.0)
-                               + v_pos * v_pos / (2.0 * b));
+                           js_position_peak_bound(s, dt, pos1, v_peak, x));
     return p_peak <= s->p_lim - JS_CLEAR_MARGIN * s->p_scale;
 }
 

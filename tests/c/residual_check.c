@@ -44,8 +44,7 @@ static int shortcut(const jaxsafe_side *s, double dt, double pos, double vel, do
     double r_vel = (v_peak - s->v_lim) / s->v_scale;
     double b = s->brake;
     if (b > 0 && x >= -b) {
-        double v_pos = js_max(v_peak, 0.0);
-        double p_bound = pos1 + v_pos * dt * ((x + b) / s->j_dn + 1.0) + v_pos * v_pos / (2.0 * b);
+        double p_bound = js_position_peak_bound(s, dt, pos1, v_peak, x);
         if ((js_max(ext_pos_max, p_bound) - s->p_lim) / s->p_scale + JS_CLEAR_MARGIN <= r_vel) {
             return 1;
         }
