@@ -290,6 +290,13 @@ class BallOnPlate(Env):
         return state.replace(pipeline_state=new, obs=self._obs(new), reward=r,
                              done=jnp.maximum(state.done, failed), metrics=metrics, info=info)
 
+    def prior_action(self, obs: jnp.ndarray) -> jnp.ndarray:
+        """The reference-following action of :func:`no_adaptations_policy`, ``(..., 7)``.
+
+        The prior of a ``"prior_residual"`` policy (:mod:`train.networks`).
+        """
+        return no_adaptations_policy(self)(None, obs)
+
     # -- helpers --------------------------------------------------------------
     def _ball_on_plate(self, data):
         """Ball centre ``(xy, v_xy, z)`` in the plate frame (m, m/s; z above the top)."""

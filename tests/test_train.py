@@ -138,8 +138,7 @@ def test_resumed_parameters_continue_from_the_checkpoint(run):
     assert resumed_start, "the resumed run logs the evaluation of its restored start"
     config = load_run_config(out)
     env = make_env(config)
-    policy, manifest = load_policy(out / "checkpoints" / run["killed_at"][-1], config,
-                                   env.observation_size, env.action_size)
+    policy, manifest = load_policy(out / "checkpoints" / run["killed_at"][-1], config, env)
     assert manifest["step"] == step
     # Resets at rest at zero and a deterministic policy: every episode is the same.
     # The batch must be brax's (num_eval_envs): rounding differs with the batch
@@ -420,6 +419,9 @@ def test_config_validation_names_the_field():
     with pytest.raises(ValueError, match="ball_on_plate_in_place"):
         RunConfig.create("ball_on_plate_in_place", 20.0, "safe",
                          preset_overrides={"policy_architecture": "per_joint"})
+    with pytest.raises(ValueError, match="'prior_residual' needs a task"):
+        RunConfig.create("velocity_max", 20.0, "safe",
+                         preset_overrides={"policy_architecture": "prior_residual"})
     p = PRESETS["paper"]
     # Same horizon in seconds: gamma_240 ** 12 == gamma_20.
     assert discounting(p, 240.0) ** 12 == pytest.approx(discounting(p, 20.0), rel=1e-12)
@@ -510,3 +512,32 @@ def test_per_joint_policy_acts_on_each_joint_from_its_own_entries():
     assert kernels[0] == (blocks + 1 + n, preset.policy_hidden[0]) and kernels[-1][1] == 2
     with pytest.raises(ValueError, match="cannot hold"):
         make_ppo_networks(5, n, **network_kwargs(preset))
+
+
+def test_prior_residual_policy_starts_as_the_prior_and_learns_adaptations():
+    from envs.ball_on_plate import BallOnPlate, OBS_SIZE
+    from train.networks import PRIOR_CLIP, make_ppo_networks, prior_kwargs
+    from train.presets import PRESETS, network_kwargs
+
+    n = 7
+    env = BallOnPlate()
+    preset = PRESETS["smoke"].replace(policy_architecture="prior_residual")
+    net = make_ppo_networks(OBS_SIZE, n, **network_kwargs(preset),
+                            **prior_kwargs(preset.policy_architecture, env))
+    params = net.policy_network.init(jax.random.PRNGKey(0))
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (16, OBS_SIZE), minval=-1.0, maxval=1.0)
+    out = np.asarray(net.policy_network.apply(None, params, obs))
+    assert out.shape == (16, 2 * n)
+    # Untrained, the deterministic action (tanh of the location) is the prior.
+    prior = np.clip(np.asarray(env.prior_action(obs)), -PRIOR_CLIP, PRIOR_CLIP)
+    np.testing.assert_allclose(np.tanh(out[:, :n]), prior, atol=1e-5)
+    assert np.ptp(prior) > 0.5  # the check is not a constant
+    # Any change of the last layer moves the action away from the prior.
+    moved = jax.tree_util.tree_map(lambda x: x + 0.1, params)
+    assert np.abs(np.asarray(net.policy_network.apply(None, moved, obs))[:, :n]
+                  - out[:, :n]).max() > 1e-3
+    # Eager checks: a prior needs this architecture, and this architecture a prior.
+    with pytest.raises(ValueError, match="prior_residual"):
+        prior_kwargs("prior_residual", object())
+    with pytest.raises(ValueError, match="policy_prior"):
+        make_ppo_networks(OBS_SIZE, n, **network_kwargs(preset))

@@ -72,9 +72,12 @@ TABLE3_METRICS = {"balancing_error": "balancing_failed", "tracking_error": "trac
 Policy = Callable[[jax.Array, jnp.ndarray], jnp.ndarray]
 
 
-def load_policy(folder: str | pathlib.Path, config: RunConfig, observation_size: int,
-                action_size: int, deterministic: bool = True) -> tuple[Policy, dict]:
+def load_policy(folder: str | pathlib.Path, config: RunConfig, env,
+                deterministic: bool = True) -> tuple[Policy, dict]:
     """``(policy(key, obs) -> action, manifest)`` from a verified checkpoint folder.
+
+    ``env``: the run's environment (its sizes, and its prior action for a
+    ``"prior_residual"`` policy).
 
     The network is rebuilt from the run's preset (layer widths, observation
     normalization): brax 0.14.2's own ``load_config`` fails on the
@@ -89,9 +92,11 @@ def load_policy(folder: str | pathlib.Path, config: RunConfig, observation_size:
     params, manifest = checkpoints.load(folder)
     normalize = (running_statistics.normalize if config.preset.normalize_observations
                  else (lambda x, y: x))
-    network = train_networks.make_ppo_networks(observation_size, action_size,
+    arch = config.preset.policy_architecture
+    network = train_networks.make_ppo_networks(env.observation_size, env.action_size,
                                                preprocess_observations_fn=normalize,
-                                               **network_kwargs(config.preset))
+                                               **network_kwargs(config.preset),
+                                               **train_networks.prior_kwargs(arch, env))
     inference = ppo_networks.make_inference_fn(network)(params, deterministic=deterministic)
     return (lambda key, obs: inference(obs, key)[0]), manifest
 
@@ -295,7 +300,7 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
                                               "(training did not finish; resume it)")
         checkpoint = finals[-1]
     env = env_factory(config)
-    policy, manifest = load_policy(checkpoint, config, env.observation_size, env.action_size)
+    policy, manifest = load_policy(checkpoint, config, env)
     t0 = time.time()
     result: dict[str, Any] = {"run": str(run), "task": config.task, "env": config.env,
                               "tag": tag, "env_overrides": dict(env_overrides or {}),

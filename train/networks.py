@@ -9,7 +9,14 @@
   observation's per-joint blocks, the global entries after them, and a
   one-hot of ``j`` (so joints with other limits can still act differently);
   it outputs the joint's two parameters of brax's tanh-normal distribution
-  (location and scale). The value network stays brax's MLP.
+  (location and scale). The value network stays brax's MLP;
+* ``"prior_residual"``: brax's MLP policy whose location is added to the
+  squash inverse of the task's prior action (``env.prior_action(obs)``, on the
+  raw observation; ball on plate: the reference-following controller of the
+  "no adaptations" baseline). Its last layer starts at zero, so the untrained
+  deterministic policy is the prior and PPO learns the adaptations to it. The
+  action still maps linearly onto the safe range: only the policy's starting
+  point changes, never the environment.
 
 The per-joint policy needs the observation laid out as ``K`` blocks of
 ``n_joints`` entries (one entry per joint each) followed by ``G`` global
@@ -34,7 +41,13 @@ from flax import linen
 
 from train.presets import POLICY_ARCHITECTURES
 
-__all__ = ["make_ppo_networks", "per_joint_layout"]
+__all__ = ["make_ppo_networks", "per_joint_layout", "prior_kwargs", "PRIOR_CLIP"]
+
+# The prior action is clipped into +-PRIOR_CLIP before the squash inverse
+# (atanh): a prior at the edge of [-1, 1] would need an infinite location.
+# atanh(0.995) = 3.0, so the residual can still move the action both ways,
+# and the clip moves the prior by at most 0.5% of the range's half width.
+PRIOR_CLIP = 0.995
 
 
 def per_joint_layout(obs_size: int, n_joints: int) -> tuple[int, int]:
@@ -94,22 +107,84 @@ def _per_joint_policy(obs_size: types.ObservationSize, action_size: int, preproc
     return brax_networks.FeedForwardNetwork(init=init, apply=apply)
 
 
+class _ResidualHead(linen.Module):
+    """``(..., obs) -> (..., 2 n)``: brax's MLP body, then a zero-initialized last layer."""
+
+    n_outputs: int
+    hidden: Sequence[int]
+    activation: Any = linen.swish
+
+    @linen.compact
+    def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
+        x = brax_networks.MLP(layer_sizes=list(self.hidden), activation=self.activation,
+                              kernel_init=jax.nn.initializers.lecun_uniform(),
+                              activate_final=True)(obs)
+        return linen.Dense(self.n_outputs, kernel_init=jax.nn.initializers.zeros)(x)
+
+
+def _prior_residual_policy(obs_size: types.ObservationSize, action_size: int, preprocess,
+                           hidden, activation, prior) -> brax_networks.FeedForwardNetwork:
+    obs_size = _flat_size(obs_size)
+    module = _ResidualHead(n_outputs=2 * action_size, hidden=tuple(hidden),
+                           activation=activation)
+
+    def apply(processor_params, policy_params, obs):
+        out = module.apply(policy_params, preprocess(obs, processor_params))
+        base = jnp.arctanh(jnp.clip(prior(obs), -PRIOR_CLIP, PRIOR_CLIP))
+        return jnp.concatenate([base + out[..., :action_size], out[..., action_size:]], -1)
+
+    def init(key):
+        return module.init(key, jnp.zeros((1, obs_size)))
+
+    return brax_networks.FeedForwardNetwork(init=init, apply=apply)
+
+
+def prior_kwargs(policy_architecture: str, env: Any) -> dict[str, Any]:
+    """The extra :func:`make_ppo_networks` argument of ``policy_architecture`` on ``env``.
+
+    ``{"policy_prior": env.prior_action}`` for ``"prior_residual"`` (a
+    ``ValueError`` naming the field if the environment has no prior), else ``{}``.
+    """
+    if policy_architecture != "prior_residual":
+        return {}
+    prior = getattr(env, "prior_action", None)
+    if not callable(prior):
+        raise ValueError(f"preset.policy_architecture 'prior_residual' needs an environment "
+                         f"with a prior action; {type(env).__name__} has none")
+    return {"policy_prior": prior}
+
+
 def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
                       preprocess_observations_fn: types.PreprocessObservationFn
                       = types.identity_observation_preprocessor,
-                      *, policy_architecture: str = "mlp",
+                      *, policy_architecture: str = "mlp", policy_prior=None,
                       **kwargs: Any) -> ppo_networks.PPONetworks:
-    """brax's ``make_ppo_networks`` (same arguments) with the policy ``policy_architecture``."""
+    """brax's ``make_ppo_networks`` (same arguments) with the policy ``policy_architecture``.
+
+    ``policy_prior``: ``prior(obs) -> action`` in [-1, 1], ``(..., action_size)``
+    from the raw observation; required by (and only by) ``"prior_residual"``
+    (:func:`prior_kwargs` gives it from the environment).
+    """
     nets = ppo_networks.make_ppo_networks(observation_size, action_size,
                                           preprocess_observations_fn, **kwargs)
-    if policy_architecture == "mlp":
-        return nets
-    if policy_architecture != "per_joint":
+    if policy_architecture not in POLICY_ARCHITECTURES:
         raise ValueError(f"policy_architecture must be one of {POLICY_ARCHITECTURES}, "
                          f"got {policy_architecture!r}")
+    if (policy_prior is not None) != (policy_architecture == "prior_residual"):
+        raise ValueError("policy_prior is needed by, and only by, policy_architecture "
+                         f"'prior_residual' (got {policy_architecture!r})")
+    if policy_architecture == "mlp":
+        return nets
     if kwargs.get("distribution_type", "tanh_normal") != "tanh_normal":
-        raise ValueError("policy_architecture 'per_joint' needs the tanh_normal distribution")
-    policy = _per_joint_policy(observation_size, action_size, preprocess_observations_fn,
-                               kwargs.get("policy_hidden_layer_sizes", (32,) * 4),
-                               kwargs.get("activation", linen.swish))
+        raise ValueError(f"policy_architecture {policy_architecture!r} needs the tanh_normal "
+                         "distribution")
+    hidden = kwargs.get("policy_hidden_layer_sizes", (32,) * 4)
+    activation = kwargs.get("activation", linen.swish)
+    if policy_architecture == "per_joint":
+        policy = _per_joint_policy(observation_size, action_size, preprocess_observations_fn,
+                                   hidden, activation)
+    else:
+        policy = _prior_residual_policy(observation_size, action_size,
+                                        preprocess_observations_fn, hidden, activation,
+                                        policy_prior)
     return nets.replace(policy_network=policy)

@@ -27,14 +27,17 @@ import math
 from typing import Any
 
 __all__ = ["Preset", "PRESETS", "get_preset", "ppo_kwargs", "network_kwargs",
-           "num_timesteps", "ACTION_DISTRIBUTIONS", "LR_SCHEDULES", "POLICY_ARCHITECTURES"]
+           "num_timesteps", "ACTION_DISTRIBUTIONS", "LR_SCHEDULES", "POLICY_ARCHITECTURES",
+           "PER_JOINT_TASKS", "PRIOR_TASKS"]
 
 
 ACTION_DISTRIBUTIONS = ("tanh_normal", "normal")
 LR_SCHEDULES = (None, "ADAPTIVE_KL")
-POLICY_ARCHITECTURES = ("mlp", "per_joint")  # train/networks.py
+POLICY_ARCHITECTURES = ("mlp", "per_joint", "prior_residual")  # train/networks.py
 # The tasks whose observation has the per-joint layout that "per_joint" reads.
 PER_JOINT_TASKS = ("velocity_max",)
+# The tasks whose environment has a prior action ("prior_residual").
+PRIOR_TASKS = ("ball_on_plate", "ball_on_plate_in_place", "ball_on_plate_on_plate")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +70,9 @@ class Preset:
     ``"ADAPTIVE_KL"`` (brax: the rate adapts to keep the KL per update near
     ``desired_kl``). ``policy_architecture``: ``"mlp"`` (brax's) or
     ``"per_joint"`` (one MLP shared by the joints, :mod:`train.networks`;
-    tanh-normal policies on velocity maximization's observation layout).
+    tanh-normal policies on velocity maximization's observation layout) or
+    ``"prior_residual"`` (brax's MLP added to the task's prior action;
+    tanh-normal, tasks in ``PRIOR_TASKS``).
     """
 
     description: str

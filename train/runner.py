@@ -33,6 +33,7 @@ from train.presets import (
     ACTION_DISTRIBUTIONS,
     LR_SCHEDULES,
     PER_JOINT_TASKS,
+    PRIOR_TASKS,
     POLICY_ARCHITECTURES,
     Preset,
     get_preset,
@@ -77,6 +78,9 @@ class RunConfig:
         if chosen.policy_architecture == "per_joint" and task not in PER_JOINT_TASKS:
             raise ValueError(f"preset.policy_architecture 'per_joint' reads the observation "
                              f"layout of {PER_JOINT_TASKS}, not of task {task!r}")
+        if chosen.policy_architecture == "prior_residual" and task not in PRIOR_TASKS:
+            raise ValueError(f"preset.policy_architecture 'prior_residual' needs a task with "
+                             f"a prior action, {PRIOR_TASKS}, not {task!r}")
         env = {"freq": float(freq), "action_mode": action_mode}
         if chosen.backend is not None and _env_has_field(task, "backend"):
             env["backend"] = chosen.backend
@@ -123,8 +127,8 @@ def _check_preset(p: Preset) -> None:
     if p.policy_architecture not in POLICY_ARCHITECTURES:
         raise ValueError(f"preset.policy_architecture must be one of {POLICY_ARCHITECTURES}, "
                          f"got {p.policy_architecture!r}")
-    if p.policy_architecture == "per_joint" and p.action_distribution != "tanh_normal":
-        raise ValueError("preset.policy_architecture 'per_joint' needs "
+    if p.policy_architecture != "mlp" and p.action_distribution != "tanh_normal":
+        raise ValueError(f"preset.policy_architecture {p.policy_architecture!r} needs "
                          "preset.action_distribution 'tanh_normal'")
     if p.learning_rate_schedule not in LR_SCHEDULES:
         raise ValueError(f"preset.learning_rate_schedule must be one of {LR_SCHEDULES}, "
@@ -315,7 +319,8 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
         segment = max(segment, int(manifest["meta"].get("segment", -1)) + 1)
     logger = _Logger(out, total, start_step, wall_before, progress)
 
-    net_kwargs = network_kwargs(config.preset)
+    net_kwargs = {**network_kwargs(config.preset),
+                  **train_networks.prior_kwargs(config.preset.policy_architecture, env)}
     network_factory = functools.partial(train_networks.make_ppo_networks, **net_kwargs)
     net_config = ppo_checkpoint.network_config(
         observation_size=env.observation_size, action_size=env.action_size,
