@@ -412,6 +412,7 @@ def test_config_validation_names_the_field():
             ({"learning_rate_schedule": "cosine"}, "preset.learning_rate_schedule"),
             ({"init_noise_std": 0}, "preset.init_noise_std"),
             ({"policy_architecture": "transformer"}, "preset.policy_architecture"),
+            ({"observation_std_min": 0.0}, "preset.observation_std_min"),
             ({"policy_architecture": "per_joint", "action_distribution": "normal"},
              "preset.action_distribution 'tanh_normal'")):
         with pytest.raises(ValueError, match=field):
@@ -541,3 +542,31 @@ def test_prior_residual_policy_starts_as_the_prior_and_learns_adaptations():
         prior_kwargs("prior_residual", object())
     with pytest.raises(ValueError, match="policy_prior"):
         make_ppo_networks(OBS_SIZE, n, **network_kwargs(preset))
+
+
+def test_observation_std_floor_keeps_near_constant_entries_finite_and_small():
+    # Ball on plate's action-range ends sit at +-1 within ~4e-6: brax's own
+    # floor (1e-6) turned a range narrowed near a limit into an input of 3e4.
+    from brax.training.acme import running_statistics
+
+    from train.networks import floored_preprocessor
+    from train.presets import PRESETS
+
+    batch = np.ones((256, 3), np.float32)
+    batch[:, 0] += np.random.default_rng(0).normal(0, 4e-6, 256)  # near constant
+    batch[:, 1] = np.random.default_rng(1).normal(0, 0.5, 256)    # informative
+    stats = running_statistics.update(
+        running_statistics.init_state(jax.ShapeDtypeStruct((3,), jnp.float32)),
+        jnp.asarray(batch))
+    narrowed = jnp.asarray([[0.88, 0.3, 1.0]], jnp.float32)
+    brax_only = np.asarray(running_statistics.normalize(narrowed, stats))
+    assert abs(brax_only[0, 0]) > 1e4  # the failure the floor is for
+    std_min = PRESETS["smoke"].observation_std_min
+    floored = np.asarray(floored_preprocessor(running_statistics.normalize, std_min)(
+        narrowed, stats))
+    assert abs(floored[0, 0]) <= 0.13 / std_min
+    # An entry with a real spread is normalized exactly as brax does.
+    assert floored[0, 1] == pytest.approx(brax_only[0, 1], rel=1e-6)
+    # No floor: brax's normalizer unchanged.
+    assert floored_preprocessor(running_statistics.normalize, None) \
+        is running_statistics.normalize

@@ -41,7 +41,8 @@ from flax import linen
 
 from train.presets import POLICY_ARCHITECTURES
 
-__all__ = ["make_ppo_networks", "per_joint_layout", "prior_kwargs", "PRIOR_CLIP"]
+__all__ = ["make_ppo_networks", "per_joint_layout", "prior_kwargs", "floored_preprocessor",
+           "PRIOR_CLIP"]
 
 # The prior action is clipped into +-PRIOR_CLIP before the squash inverse
 # (atanh): a prior at the edge of [-1, 1] would need an infinite location.
@@ -154,17 +155,43 @@ def prior_kwargs(policy_architecture: str, env: Any) -> dict[str, Any]:
     return {"policy_prior": prior}
 
 
+def floored_preprocessor(preprocess: types.PreprocessObservationFn,
+                         std_min: float | None) -> types.PreprocessObservationFn:
+    """``preprocess`` with the normalizer's std raised to at least ``std_min``.
+
+    For brax's running-statistics normalizer (parameters with a ``std``); any
+    other preprocessor, or ``std_min=None``, is returned as it is.
+    """
+    if std_min is None:
+        return preprocess
+
+    def fn(obs, params):
+        if hasattr(params, "std"):
+            params = params.replace(std=jax.tree_util.tree_map(
+                lambda s: jnp.maximum(s, std_min), params.std))
+        return preprocess(obs, params)
+
+    return fn
+
+
 def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
                       preprocess_observations_fn: types.PreprocessObservationFn
                       = types.identity_observation_preprocessor,
                       *, policy_architecture: str = "mlp", policy_prior=None,
+                      observation_std_min: float | None = None,
                       **kwargs: Any) -> ppo_networks.PPONetworks:
     """brax's ``make_ppo_networks`` (same arguments) with the policy ``policy_architecture``.
 
     ``policy_prior``: ``prior(obs) -> action`` in [-1, 1], ``(..., action_size)``
     from the raw observation; required by (and only by) ``"prior_residual"``
     (:func:`prior_kwargs` gives it from the environment).
+    ``observation_std_min``: :func:`floored_preprocessor`'s floor, for the
+    policy and the value network alike.
     """
+    if observation_std_min is not None and not observation_std_min > 0:
+        raise ValueError(f"observation_std_min must be > 0 or None, got {observation_std_min!r}")
+    preprocess_observations_fn = floored_preprocessor(preprocess_observations_fn,
+                                                      observation_std_min)
     nets = ppo_networks.make_ppo_networks(observation_size, action_size,
                                           preprocess_observations_fn, **kwargs)
     if policy_architecture not in POLICY_ARCHITECTURES:

@@ -72,7 +72,8 @@ class Preset:
     ``"per_joint"`` (one MLP shared by the joints, :mod:`train.networks`;
     tanh-normal policies on velocity maximization's observation layout) or
     ``"prior_residual"`` (brax's MLP added to the task's prior action;
-    tanh-normal, tasks in ``PRIOR_TASKS``).
+    tanh-normal, tasks in ``PRIOR_TASKS``). ``observation_std_min``: floor of
+    the observation normalizer's std (see the field's comment).
     """
 
     description: str
@@ -102,6 +103,14 @@ class Preset:
     learning_rate_schedule: str | None = None
     desired_kl: float = 0.01
     policy_architecture: str = "mlp"
+    # Every observation entry is O(1) by construction (the environments scale
+    # each to [-1, 1] by its limit, the plate's size, ...), so an entry whose
+    # spread stays below 1% of that carries nothing for the policy; brax's
+    # normalizer floors the std at only 1e-6 and would amplify the float noise
+    # of such an entry up to 1e6-fold (ball on plate: the action range's ends
+    # sit at +-1 within 4e-6, and a range narrowed near a limit became an input
+    # of 3e4, driving the PPO KL to 4e4-5e10 per update). None: brax's floor.
+    observation_std_min: float | None = 1e-2
 
     def replace(self, **changes: Any) -> Preset:
         """A copy with ``changes`` applied (``ValueError`` for an unknown field)."""
@@ -238,4 +247,5 @@ def network_kwargs(preset: Preset) -> dict[str, Any]:
             # a normal policy's std must live in log space to stay positive.
             "noise_std_type": "log" if preset.action_distribution == "normal" else "scalar",
             "init_noise_std": preset.init_noise_std,
-            "policy_architecture": preset.policy_architecture}
+            "policy_architecture": preset.policy_architecture,
+            "observation_std_min": preset.observation_std_min}

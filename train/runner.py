@@ -130,6 +130,11 @@ def _check_preset(p: Preset) -> None:
     if p.policy_architecture != "mlp" and p.action_distribution != "tanh_normal":
         raise ValueError(f"preset.policy_architecture {p.policy_architecture!r} needs "
                          "preset.action_distribution 'tanh_normal'")
+    if p.observation_std_min is not None and not (
+            isinstance(p.observation_std_min, (int, float))
+            and math.isfinite(p.observation_std_min) and p.observation_std_min > 0):
+        raise ValueError(f"preset.observation_std_min must be > 0 or None, "
+                         f"got {p.observation_std_min!r}")
     if p.learning_rate_schedule not in LR_SCHEDULES:
         raise ValueError(f"preset.learning_rate_schedule must be one of {LR_SCHEDULES}, "
                          f"got {p.learning_rate_schedule!r}")
