@@ -77,13 +77,15 @@ for stage in "$@"; do
     bop_in_place|bop_on_plate)
       # Training stops at the first evaluation past 240 s; the evaluation then
       # runs three policies (trained, random, no adaptations) of 1000 episodes.
-      train_eval "$stage" 300 290 --task "ball_on_plate_${stage#bop_}" --freq 20 ;;
+      # The policy starts as the reference-following prior (README, session 12).
+      train_eval "$stage" 300 290 --task "ball_on_plate_${stage#bop_}" --freq 20 \
+        --set policy_architecture=prior_residual ;;
     bop_in_place@*|bop_on_plate@*)
       # 5 s episodes are not a whole number of 0.4 s steps: 6 s at 2.5 Hz.
       task=${stage%@*} freq=${stage#*@} extra=()
       [ "$freq" = 2.5 ] && extra=(--env '{"episode_seconds": 6.0}')
       train_eval "${task}_${freq}hz" 300 290 --task "ball_on_plate_${task#bop_}" --freq "$freq" \
-        "${extra[@]}" ;;
+        --set policy_architecture=prior_residual "${extra[@]}" ;;
     sweep:*)
       # sweep:NAME:FIELD=VALUE/... : a 20 Hz safe run of the paper preset with
       # preset fields changed (train --set), 300k trajectories (3e7 steps), no

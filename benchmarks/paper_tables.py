@@ -67,7 +67,10 @@ def _variant(ev: dict) -> str | None:
     task = ev["task"]
     if not task.startswith("ball_on_plate"):
         return None
-    return ev["env"].get("variant") or task.removeprefix("ball_on_plate_") or "in_place"
+    if ev["env"].get("variant"):
+        return ev["env"]["variant"]
+    # "ball_on_plate" itself defaults to in_place (envs.ball_on_plate.default_config).
+    return task.removeprefix("ball_on_plate_") if task != "ball_on_plate" else "in_place"
 
 
 def _f(x, spec=".3f"):

@@ -147,14 +147,26 @@ def _independent_violation(env, first, acc) -> np.ndarray | None:
     return np.asarray(jnp.max(worst, axis=-1))
 
 
+# Episodes per compiled rollout. MJX environments use fewer: on the 2-core CPU
+# (jax 0.10.2) a rollout of 1000 ball-on-plate environments deadlocked in
+# XLA's runtime twice (every thread waiting, no progress for minutes), while
+# 250 ran 500 episodes in 101 s. Kinematic environments keep 1000: the batch
+# layout changes float32 rounding, and their committed evaluations used 1000.
+CHUNK = 1000
+MJX_CHUNK = 250
+
+
 def episode_metrics(env, policy: Policy, episodes: int, seed: int = 0,
-                    chunk: int = 1000) -> dict[str, np.ndarray]:
+                    chunk: int | None = None) -> dict[str, np.ndarray]:
     """Per-episode values ``(episodes,)``: ``velocity`` (mean per step), ``violation``
     (1 if any step violated), ``max_pos``, ``max_vel``, ``return``, ``ct_violation``
     (re-integrated worst violation, if the env exposes its setpoints), ``<m>_last`` /
-    ``<m>_max`` for every other metric."""
+    ``<m>_max`` for every other metric. ``chunk``: episodes per compiled rollout
+    (default :data:`CHUNK`, :data:`MJX_CHUNK` for an environment on the mjx backend)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    if chunk is None:
+        chunk = MJX_CHUNK if getattr(env, "backend", None) == "mjx" else CHUNK
     steps = int(env.episode_length)
     run = jax.jit(lambda key, n: _rollout(env, policy, key, n), static_argnums=1)
     parts: list[dict[str, np.ndarray]] = []
