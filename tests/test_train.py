@@ -516,7 +516,7 @@ def test_per_joint_policy_acts_on_each_joint_from_its_own_entries():
 
 
 def test_prior_residual_policy_starts_as_the_prior_and_learns_adaptations():
-    from envs.ball_on_plate import BallOnPlate, OBS_SIZE
+    from envs.ball_on_plate import OBS_SIZE, BallOnPlate
     from train.networks import PRIOR_CLIP, make_ppo_networks, prior_kwargs
     from train.presets import PRESETS, network_kwargs
 
