@@ -93,19 +93,30 @@ def _flat_size(obs_size: types.ObservationSize) -> int:
     return int(obs_size)
 
 
-def _per_joint_policy(obs_size: types.ObservationSize, action_size: int, preprocess, hidden,
-                      activation) -> brax_networks.FeedForwardNetwork:
-    obs_size = _flat_size(obs_size)
-    per_joint_layout(obs_size, action_size)  # eager check
-    module = _PerJointMLP(n_joints=action_size, hidden=tuple(hidden), activation=activation)
+def _feed_forward(module: linen.Module, preprocess, obs_size: int,
+                  post=None) -> brax_networks.FeedForwardNetwork:
+    """brax's init/apply pair for ``module`` on preprocessed observations.
+
+    ``post(obs, out)``, if given, maps the module's output (with the raw
+    observation at hand) to the network's output.
+    """
 
     def apply(processor_params, policy_params, obs):
-        return module.apply(policy_params, preprocess(obs, processor_params))
+        out = module.apply(policy_params, preprocess(obs, processor_params))
+        return out if post is None else post(obs, out)
 
     def init(key):
         return module.init(key, jnp.zeros((1, obs_size)))
 
     return brax_networks.FeedForwardNetwork(init=init, apply=apply)
+
+
+def _per_joint_policy(obs_size: types.ObservationSize, action_size: int, preprocess, hidden,
+                      activation) -> brax_networks.FeedForwardNetwork:
+    obs_size = _flat_size(obs_size)
+    per_joint_layout(obs_size, action_size)  # eager check
+    module = _PerJointMLP(n_joints=action_size, hidden=tuple(hidden), activation=activation)
+    return _feed_forward(module, preprocess, obs_size)
 
 
 class _ResidualHead(linen.Module):
@@ -129,15 +140,11 @@ def _prior_residual_policy(obs_size: types.ObservationSize, action_size: int, pr
     module = _ResidualHead(n_outputs=2 * action_size, hidden=tuple(hidden),
                            activation=activation)
 
-    def apply(processor_params, policy_params, obs):
-        out = module.apply(policy_params, preprocess(obs, processor_params))
+    def add_prior(obs, out):
         base = jnp.arctanh(jnp.clip(prior(obs), -PRIOR_CLIP, PRIOR_CLIP))
         return jnp.concatenate([base + out[..., :action_size], out[..., action_size:]], -1)
 
-    def init(key):
-        return module.init(key, jnp.zeros((1, obs_size)))
-
-    return brax_networks.FeedForwardNetwork(init=init, apply=apply)
+    return _feed_forward(module, preprocess, obs_size, post=add_prior)
 
 
 def prior_kwargs(policy_architecture: str, env: Any) -> dict[str, Any]:
