@@ -6,7 +6,8 @@ States come from random-action and bang-bang rollouts of the iiwa through
 jaxsafe's own range (float64). For each sampled (state, joint) the exact range
 is computed by the LP oracle in ``tests/oracle.py`` (an outer bound of the
 exact set, see its docstring). Reports median, 10th percentile and minimum of
-``(hi - lo) / (hi_exact - lo_exact)`` and the largest amount by which either
+``(hi - lo) / (hi_exact - lo_exact)`` (``--lookahead``: of
+``jaxsafe.lookahead_acceleration_range`` on the same states) and the largest amount by which either
 end lies outside the exact range (should be 0 up to the oracle's tolerance).
 Also splits the rated states by how the exact ends are reached (the
 "smooth" columns, :func:`alternations`): the certificates of ``jaxsafe.ranges``
@@ -104,7 +105,7 @@ def alternations(seq, acc_max: float) -> int:
     return int(np.sum(np.sign(big[1:]) != np.sign(big[:-1])))
 
 
-def rate(freq: float, n: int, seed: int = 0) -> dict:
+def rate(freq: float, n: int, seed: int = 0, lookahead: bool = False) -> dict:
     dt = 1.0 / freq
     limits, states = sample_states(freq, n, seed)
     ratios, outside, failed, points = [], 0.0, 0, 0
@@ -119,7 +120,8 @@ def rate(freq: float, n: int, seed: int = 0) -> dict:
         except ExactRangeError:  # the LP solver gave up on this state
             failed += 1
             continue
-        lo, hi = (float(x[j]) for x in js.safe_acceleration_range(
+        range_fn = js.lookahead_acceleration_range if lookahead else js.safe_acceleration_range
+        lo, hi = (float(x[j]) for x in range_fn(
             limits, dt, np.full(7, p), np.full(7, v), np.full(7, a)))
         ratios.append((hi - lo) / (exact.hi - exact.lo))
         outside = max(outside, hi - exact.hi, exact.lo - lo)
@@ -141,16 +143,19 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--states", type=int, default=60)
     parser.add_argument("--freqs", default="1,2.5,4,10,20,120")
+    parser.add_argument("--lookahead", action="store_true",
+                        help="rate jaxsafe.lookahead_acceleration_range instead")
     parser.add_argument("--tag", default=None,
                         help="write tightness_TAG.md/.json (split long runs over processes)")
     args = parser.parse_args(argv)
     rows = []
     for f in (float(x) for x in args.freqs.split(",")):
         start = time.perf_counter()
-        rows.append(rate(f, args.states))
+        rows.append(rate(f, args.states, lookahead=args.lookahead))
         rows[-1]["seconds"] = time.perf_counter() - start
         print(rows[-1], flush=True)
-    lines = ["# Tightness: jaxsafe range width / exact width (iiwa, own rollouts)", "",
+    what = "lookahead range" if args.lookahead else "range"
+    lines = [f"# Tightness: jaxsafe {what} width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
              "Not rated: states whose exact range is a point (the oracle's width there is",
              "its own tolerance; see SLACK_CHECK_WIDTH), and states the oracle failed on.",

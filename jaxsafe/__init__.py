@@ -8,6 +8,7 @@ with continuous-time guarantees).
 
 from jaxsafe.kinematics import IntervalExtrema, interpolate, interval_extrema, step
 from jaxsafe.limits import JointLimits
+from jaxsafe.lookahead import lookahead_acceleration_range, lookahead_acceleration_range_with_status
 from jaxsafe.ranges import (
     Status,
     acceleration_to_action,
@@ -25,6 +26,8 @@ __all__ = [
     "Status",
     "safe_acceleration_range",
     "safe_acceleration_range_with_status",
+    "lookahead_acceleration_range",
+    "lookahead_acceleration_range_with_status",
     "safe_velocity_range",
     "safe_position_range",
     "action_to_acceleration",

@@ -505,6 +505,39 @@ def _solve_blockwise_jvp(interpret, primals, tangents):
     return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL), primals, tangents)
 
 
+def _bracket(g, xl, gl, xh, gh, iterations: int, unroll: bool):
+    """Accepted end of ``[xl, xh]`` after ``iterations`` bracketing steps.
+
+    ``g`` is accepted where ``<= 0``; the invariant ``gl <= 0 < gh`` (values of
+    ``g`` at the ends, or any such pair for a dummy bracket) is kept, so the
+    returned ``xl`` is always an accepted point or the given start. A
+    bisection and an Illinois step (regula falsi) alternate: the bracket at
+    least halves every two iterations even where ``g`` is flat or kinked, and
+    shrinks superlinearly where it is smooth. ``iterations`` is even.
+    """
+
+    def iterate(carry, secant_step: bool):
+        xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
+        if secant_step:  # Illinois (regula falsi)
+            x = jnp.clip(xh - gh * (xh - xl) / (gh - gl), xl, xh)
+        else:
+            x = 0.5 * (xl + xh)
+        gx = g(x)
+        ok = gx <= 0
+        # Illinois: halve the weight of an end that was kept twice in a row.
+        gh_new = jnp.where(ok & (last == 1), gh / 2.0, gh)
+        gl_new = jnp.where(~ok & (last == -1), gl / 2.0, gl)
+        return (jnp.where(ok, x, xl), jnp.where(ok, gx, gl_new),
+                jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
+                jnp.where(ok, 1, -1).astype(jnp.int32))
+
+    def body(_, carry):
+        return iterate(iterate(carry, secant_step=False), secant_step=True)
+
+    carry = (xl, gl, xh, gh, jnp.zeros(jnp.shape(xl), jnp.int32))
+    return jax.lax.fori_loop(0, iterations // 2, body, carry, unroll=unroll)[0]
+
+
 def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled
     (:data:`SOLVER_UNROLL` for XLA; never inside the Pallas kernel, whose
@@ -546,26 +579,6 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     r_cap = r(cap)
     g_bot, g_cap = r_bot - level, r_cap - level
 
-    def iterate(carry, secant_step: bool):
-        xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
-        if secant_step:  # Illinois (regula falsi)
-            x = jnp.clip(xh - gh * (xh - xl) / (gh - gl), xl, xh)
-        else:
-            x = 0.5 * (xl + xh)
-        gx = g(x)
-        ok = gx <= 0
-        # Illinois: halve the weight of an end that was kept twice in a row.
-        gh_new = jnp.where(ok & (last == 1), gh / 2.0, gh)
-        gl_new = jnp.where(~ok & (last == -1), gl / 2.0, gl)
-        return (jnp.where(ok, x, xl), jnp.where(ok, gx, gl_new),
-                jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
-                jnp.where(ok, 1, -1).astype(jnp.int32))
-
-    def body(_, carry):
-        # A bisection, then an Illinois step: the bracket at least halves
-        # every two iterations even where the residual is flat or kinked.
-        return iterate(iterate(carry, secant_step=False), secant_step=True)
-
     # The bracket starts at the certificate tail where it is accepted (as it
     # is by construction): the accepted setpoints can be a sliver far from the
     # bottom (float32 campaign: 0.006 wide, 25 from the bottom), which 12
@@ -579,8 +592,7 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     bracketed = (g0 <= 0) & (g_cap > 0)
     gl0 = jnp.where(bracketed, g0, -1.0)
     gh0 = jnp.where(bracketed, g_cap, 1.0)
-    carry = (x0, gl0, cap, gh0, jnp.zeros(bottom.shape, jnp.int32))
-    xl = jax.lax.fori_loop(0, SOLVER_ITERATIONS // 2, body, carry, unroll=unroll)[0]
+    xl = _bracket(g, x0, gl0, cap, gh0, SOLVER_ITERATIONS, unroll)
     # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
     # below the top is a root of the residual (case 0, implicit gradient).
     # Flag only beyond tol past the untightened limits (LIMIT_MARGIN), and only

@@ -34,17 +34,22 @@ class Trajectory(NamedTuple):
 
 
 Policy = Callable[[jax.Array, jnp.ndarray, jnp.ndarray, jnp.ndarray], jnp.ndarray]
+RangeFn = Callable[..., tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]]
 
 
 def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
             policy: Policy | None = None, num_steps: int | None = None,
-            key: jax.Array | None = None) -> Trajectory:
+            key: jax.Array | None = None,
+            safe_range: RangeFn = safe_acceleration_range_with_status) -> Trajectory:
     """Generate a trajectory whose every setpoint lies in the safe range.
 
     Give either ``actions`` (``(num_steps, ...)`` in [-1, 1]) or a ``policy``
     ``policy(key, pos, vel, acc) -> action`` with ``num_steps`` and ``key``
     (a fresh subkey is split off per step). Each action is mapped onto the
-    safe range with :func:`action_to_acceleration`.
+    safe range with :func:`action_to_acceleration`. ``safe_range`` computes
+    that range and its status (same signature as
+    :func:`jaxsafe.safe_acceleration_range_with_status`, the default; e.g.
+    :func:`jaxsafe.lookahead_acceleration_range_with_status`).
     """
     if (actions is None) == (policy is None):
         raise ValueError("give exactly one of actions or policy")
@@ -54,12 +59,12 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     # Validate eagerly once (inside the scan everything is traced), and carry
     # the state at the full broadcast shape of state, limits and dt.
-    lo0, _, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc)
+    lo0, _, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc)  # validates
     pos, vel, acc = (jnp.broadcast_to(v, lo0.shape) for v in (pos, vel, acc))
 
     def one_step(state, inputs):
         p, v, a, p_err, v_err = state
-        lo, hi, status = safe_acceleration_range_with_status(limits, dt, p, v, a)
+        lo, hi, status = safe_range(limits, dt, p, v, a)
         action = inputs if policy is None else policy(inputs, p, v, a)
         a_next = action_to_acceleration(jnp.asarray(action, dtype), lo, hi)
         # Compensated accumulation: the stored state stays within a rounding

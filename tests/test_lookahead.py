@@ -1,0 +1,147 @@
+"""The lookahead range (jaxsafe.lookahead): safe in continuous time, contains
+the base range, never wider than exact, differentiable; float64 only.
+
+One jitted rollout serves every frequency and limit set (limits and
+dt are arguments): a compile of the lookahead range takes about a minute on
+the 2-core CPU, so CI runs 1 Hz (where the range widens most) and the rest is
+marked slow (``pytest -m slow``).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import actions, random_limits, reference_violations
+from oracle import ExactRangeError, exact_range
+
+import jaxsafe as js
+
+STEPS = 60
+BATCH = 8
+TOL = 1e-9  # the float64 guarantee, as a fraction of the span
+ORACLE_TOL = 1e-9  # the oracle's own tolerance (as in benchmarks/tightness.py)
+
+_rollout = jax.jit(lambda limits, dt, pos0, acts: js.rollout(
+    limits, dt, pos0, jnp.zeros_like(pos0), jnp.zeros_like(pos0), acts,
+    safe_range=js.lookahead_acceleration_range_with_status))
+_lookahead = jax.jit(js.lookahead_acceleration_range_with_status)
+
+
+def _start_positions(limits, seed, dtype):
+    u = np.random.default_rng(seed).uniform(0.0, 1.0, (BATCH, 7))
+    return (limits.pos_min + u * (limits.pos_max - limits.pos_min)).astype(dtype)
+
+
+def _check_rollout(limits, dt, pos0, acts, tol, label):
+    tr = _rollout(limits, dt, pos0, acts)
+    assert (np.asarray(tr.status) == js.Status.OK).all(), f"{label}: flagged states"
+    assert (np.asarray(tr.acc_lo) <= np.asarray(tr.acc_hi)).all(), f"{label}: empty range"
+    worst = reference_violations(limits.astype(np.float64), float(dt),
+                                 np.asarray(pos0, np.float64), 0.0, 0.0,
+                                 np.asarray(tr.acc[1:], np.float64))
+    for name, value in worst.items():
+        assert value.max() <= tol, f"{label}: {name} violated by {value.max():.3e}"
+    return tr
+
+
+@pytest.mark.parametrize("freq", [1.0, pytest.param(2.5, marks=pytest.mark.slow),
+                                  pytest.param(4.0, marks=pytest.mark.slow)])
+def test_lookahead_rollouts_are_safe_in_continuous_time(freq):
+    dt = 1.0 / freq
+    for seed, (kind, mode) in enumerate([("iiwa", "random"), ("iiwa", "bang"),
+                                         ("random", "bang"), ("random", "const")]):
+        limits = js.JointLimits.iiwa7(dt) if kind == "iiwa" else random_limits(seed, 7, dt)
+        pos0 = _start_positions(limits, seed, np.float64)
+        acts = actions(mode, seed, STEPS, (BATCH, 7), switch_prob=0.3)
+        tr = _check_rollout(limits, dt, pos0, acts, TOL, f"{kind} {mode}")
+        # The lookahead range contains the base range at every visited state.
+        lo, hi = js.safe_acceleration_range(limits, dt, tr.pos[:-1], tr.vel[:-1], tr.acc[:-1])
+        assert (np.asarray(tr.acc_lo) <= np.asarray(lo)).all()
+        assert (np.asarray(tr.acc_hi) >= np.asarray(hi)).all()
+
+
+def _oracle_states(freq, n, seed):
+    """Rated (state, joint, exact range) triples from random-action rollouts."""
+    dt = 1.0 / freq
+    limits = js.JointLimits.iiwa7(dt)
+    pos0 = _start_positions(limits, seed, np.float64)
+    tr = _rollout(limits, dt, pos0, actions("random", seed, STEPS, (BATCH, 7)))
+    rng = np.random.default_rng(seed)
+    out = []
+    for t, b, j in zip(rng.integers(1, STEPS, 4 * n), rng.integers(0, BATCH, 4 * n),
+                       rng.integers(0, 7, 4 * n)):
+        state = tuple(float(np.asarray(x)[t, b, j]) for x in (tr.pos, tr.vel, tr.acc))
+        lim = {k: float(np.asarray(v)[j]) for k, v in vars(limits).items()}
+        try:
+            lo_x, hi_x = exact_range(lim, dt, *state, tol=ORACLE_TOL)
+        except ExactRangeError:
+            continue
+        if hi_x - lo_x > 1e-2:  # a point range is not rated (tightness.SLACK_CHECK_WIDTH)
+            out.append((state, j, lo_x, hi_x))
+        if len(out) == n:
+            break
+    return limits, dt, out
+
+
+def test_lookahead_is_wider_than_the_base_and_never_wider_than_exact():
+    limits, dt, states = _oracle_states(1.0, 12, seed=5)
+    assert len(states) >= 8
+    gains = []
+    for (p, v, a), j, lo_x, hi_x in states:
+        args = tuple(np.full(7, x) for x in (p, v, a))
+        lo, hi = (float(x[j]) for x in js.safe_acceleration_range(limits, dt, *args))
+        lo2, hi2, status = (np.asarray(x)[j] for x in _lookahead(limits, dt, *args))
+        assert status == js.Status.OK
+        assert lo2 <= lo and hi2 >= hi
+        # The oracle's ends are an outer bound within its tolerance of the span.
+        slack = 10 * ORACLE_TOL * (lim_span := float(limits.acc_max[j] - limits.acc_min[j]))
+        assert hi2 <= hi_x + slack and lo2 >= lo_x - slack, (lo2, hi2, lo_x, hi_x, lim_span)
+        gains.append(((hi2 - lo2) - (hi - lo)) / (hi_x - lo_x))
+    # At 1 Hz the base range misses 18% of the exact width at the median
+    # (benchmarks/results/tightness.md); the lookahead must recover a share.
+    assert np.median(gains) > 0.05, gains
+
+
+@pytest.mark.slow  # two gradient compiles of the lookahead: over 10 minutes on 2 cores
+def test_lookahead_gradients_are_finite_and_match_central_differences():
+    dt = 1.0
+    limits = js.JointLimits.iiwa7(dt)
+    pos0 = _start_positions(limits, 2, np.float64)
+    tr = _rollout(limits, dt, pos0, actions("random", 2, 12, (BATCH, 7)))
+    p, v, a = (np.asarray(x[1:-1]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
+
+    def total(end, *x):
+        return _lookahead(limits, dt, *x)[end].sum()
+
+    grads = [jax.jit(jax.grad(lambda *x, e=e: total(e, *x), argnums=(0, 1, 2)))(p, v, a)
+             for e in (0, 1)]
+    for g in grads:
+        for gi in g:
+            assert np.isfinite(np.asarray(gi)).all()
+    checked = 0
+    for i, h in ((0, 1e-6), (1, 1e-6), (2, 1e-5)):
+        fd = []
+        for s in (h, h / 2):
+            plus = [x + s * (k == i) for k, x in enumerate((p, v, a))]
+            minus = [x - s * (k == i) for k, x in enumerate((p, v, a))]
+            up, dn = _lookahead(limits, dt, *plus), _lookahead(limits, dt, *minus)
+            fd.append([(np.asarray(up[e]) - np.asarray(dn[e])) / (2 * s) for e in (0, 1)])
+        for e in (0, 1):
+            d1, d2 = fd[0][e], fd[1][e]
+            smooth = np.abs(d1 - d2) <= 1e-5 * (1 + np.abs(d1))  # no kink within h
+            np.testing.assert_allclose(np.asarray(grads[e][i])[smooth], d1[smooth],
+                                       rtol=1e-4, atol=1e-4)
+            checked += int(smooth.sum())
+    assert checked > 0.5 * 6 * p.size
+
+
+def test_lookahead_validates_eagerly():
+    limits = js.JointLimits.iiwa7(1.0)
+    z = np.zeros(7)
+    with pytest.raises(ValueError, match="dt"):
+        js.lookahead_acceleration_range(limits, -1.0, z, z, z)
+    with pytest.raises(ValueError, match="shapes"):
+        js.lookahead_acceleration_range(limits, 1.0, np.zeros(3), z, z)
+    with pytest.raises(ValueError, match="float64 only"):  # see jaxsafe.lookahead
+        js.lookahead_acceleration_range(limits.astype(np.float32), np.float32(1.0),
+                                        *(z.astype(np.float32),) * 3)
