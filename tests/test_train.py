@@ -34,7 +34,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = ["--set", "num_envs=32", "--set", "batch_size=32", "--set", "num_minibatches=2",
         "--set", "unroll_length=5", "--set", "num_updates_per_batch=1",
         "--set", "num_evals=6", "--set", "num_eval_envs=8", "--trajectories", "20"]
-RUN_TIMEOUT_S = 300  # generous: one compile of brax PPO is ~30 s on the 2-core CPU
+# Generous: one compile of brax PPO is ~30 s on the 2-core CPU, and 300 s ran
+# out in a CI dry run on a loaded one.
+RUN_TIMEOUT_S = 600
 POLL_S = 0.05
 
 
