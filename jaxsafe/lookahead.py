@@ -202,9 +202,7 @@ def _ends_jvp(primals, tangents):
     # Cap: its own derivative. Root: implicit function theorem on the residual,
     # dg = g_y dy + g_args d(args) = 0.
     t_base = jnp.stack([t_hi, -t_lo])
-    _, (_, t_start, t_cap) = jax.jvp(
-        lambda *a: _brackets(*a, lo, hi), primals, tangents)
-    del t_start
+    _, (_, _, t_cap) = jax.jvp(lambda *a: _brackets(*a, lo, hi), primals, tangents)
     sign = jnp.array([1.0, -1.0], y.dtype).reshape((2,) + (1,) * (y.ndim - 1))
     _, g_args = jax.jvp(lambda *a: _residual(*a, sign * y), primals, tangents)
     _, g_y = jax.jvp(lambda v: _residual(limits, dt, pos, vel, acc, sign * v), (y,),
