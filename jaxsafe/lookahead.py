@@ -47,6 +47,7 @@ from jaxsafe.ranges import (
     _bracket,
     _check_inputs,
     _float_dtype,
+    _range_from_sides,
     _range_with_status,
     _sides,
 )
@@ -95,7 +96,13 @@ def lookahead_acceleration_range(limits: JointLimits, dt, pos, vel, acc):
 
 
 def _setup(limits, dt, pos, vel, acc):
-    """Dtype-cast state, both sides' views broadcast to the state's shape."""
+    """Dtype-cast state, both sides' views broadcast to the state's shape.
+
+    Returns ``(dtype, upper, lower, dt, pos, vel, acc)``, the ``prepared``
+    argument of the functions below: computed once per call, so that the
+    sides (with their brake-scale bisection) are not recomputed at every
+    evaluation of the residual.
+    """
     dtype = _float_dtype(pos, vel, acc)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
@@ -106,6 +113,11 @@ def _setup(limits, dt, pos, vel, acc):
 
 
 def _residual(limits, dt, pos, vel, acc, x):
+    """:func:`_residual_at` from the raw arguments (differentiable in all)."""
+    return _residual_at(_setup(limits, dt, pos, vel, acc), x)
+
+
+def _residual_at(prepared, x):
     """Acceptance residual of candidate ``x`` (accepted where ``<= 0``).
 
     The largest of: the interval's worst excess over the (dtype-tightened)
@@ -113,9 +125,10 @@ def _residual(limits, dt, pos, vel, acc, x):
     acceptance tolerance; ``WIDTH_MARGIN`` less the next range's width, as a
     fraction of the acceleration span, and the same for the ranges after the
     next range's two ends; 1 where any of those statuses is not OK.
-    ``x`` may carry extra leading axes over the state.
+    ``x`` may carry extra leading axes over the state; ``prepared`` is
+    :func:`_setup`'s result.
     """
-    dtype, upper, lower, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
+    dtype, upper, lower, dt, pos, vel, acc = prepared
     ext = interval_extrema(pos, vel, acc, x, dt)
     r_int = jnp.maximum((ext.vel_max - upper.v_lim) / upper.v_scale,
                         (-ext.vel_min - lower.v_lim) / lower.v_scale)
@@ -124,7 +137,7 @@ def _residual(limits, dt, pos, vel, acc, x):
     r_int = jnp.maximum(r_int, jnp.where(lower.p_finite,
                                          (-ext.pos_min - lower.p_lim) / lower.p_scale, -1.0))
     pos1, vel1 = step(pos, vel, acc, x, dt)
-    lo1, hi1, status1 = _range_with_status(limits, dt, pos1, vel1, x)
+    lo1, hi1, status1 = _range_from_sides(upper, lower, dt, pos1, vel1, x)
     # The next range's own ends must leave non-empty ranges too: the base
     # range is checked for dead ends only on the states it reaches itself, and
     # a state reached through a widened end can sit where each side accepts a
@@ -132,7 +145,7 @@ def _residual(limits, dt, pos, vel, acc, x):
     # bang-bang rollouts went EMPTY one step after such a state).
     ends1 = jnp.stack([lo1, hi1])
     pos2, vel2 = step(pos1, vel1, x, ends1, dt)
-    lo2, hi2, status2 = _range_with_status(limits, dt, pos2, vel2, ends1)
+    lo2, hi2, status2 = _range_from_sides(upper, lower, dt, pos2, vel2, ends1)
     span = upper.a_max + lower.a_max
     margin = WIDTH_MARGIN[np.dtype(dtype)]
     r_width = jnp.maximum((lo1 - hi1) / span, ((lo2 - hi2) / span).max(axis=0)) + margin
@@ -141,7 +154,7 @@ def _residual(limits, dt, pos, vel, acc, x):
     return jnp.where(ok, r, jnp.maximum(r, 1.0))
 
 
-def _brackets(limits, dt, pos, vel, acc, lo, hi):
+def _brackets(prepared, lo, hi):
     """Each end's bracket in its side's (mirrored for the lower end) coordinate.
 
     Returns ``(sign, start, cap)``, stacked ``(2, ...)`` (upper end first):
@@ -150,7 +163,7 @@ def _brackets(limits, dt, pos, vel, acc, lo, hi):
     acceleration bounds. Candidates are ``sign * y`` for ``y`` in
     ``[start, cap]``.
     """
-    dtype, upper, lower, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
+    dtype, upper, lower, dt, pos, vel, acc = prepared
     tol = FEASIBILITY_TOL[np.dtype(dtype)] + LIMIT_MARGIN[np.dtype(dtype)]
 
     def cap(side, p, v, a):
@@ -163,13 +176,13 @@ def _brackets(limits, dt, pos, vel, acc, lo, hi):
     return sign, start, jnp.maximum(caps, start)
 
 
-def _extended(limits, dt, pos, vel, acc, lo, hi, status):
+def _extended(prepared, lo, hi, status):
     """``(y, case)`` per end, stacked ``(2, ...)``: the end in side coordinates;
     case 0 a root of the residual, 1 the cap, 2 the base end kept."""
-    sign, start, cap = _brackets(limits, dt, pos, vel, acc, lo, hi)
+    sign, start, cap = _brackets(prepared, lo, hi)
 
     def g(y):
-        return _residual(limits, dt, pos, vel, acc, sign * y)
+        return _residual_at(prepared, sign * y)
 
     both = g(jnp.stack([start, cap]))  # one base evaluation for both ends' ends
     g_start, g_cap = both[0], both[1]
@@ -188,8 +201,9 @@ def _extended(limits, dt, pos, vel, acc, lo, hi, status):
 @jax.custom_jvp
 def _ends(limits, dt, pos, vel, acc):
     """``(lo, hi, status)`` with lookahead; status as a float (custom_jvp)."""
-    lo, hi, status = _range_with_status(limits, dt, pos, vel, acc)
-    y, _ = _extended(limits, dt, pos, vel, acc, lo, hi, status)
+    prepared = _setup(limits, dt, pos, vel, acc)
+    lo, hi, status = _range_from_sides(*prepared[1:])
+    y, _ = _extended(prepared, lo, hi, status)
     return -y[1], y[0], status.astype(lo.dtype)
 
 
@@ -197,15 +211,16 @@ def _ends(limits, dt, pos, vel, acc):
 def _ends_jvp(primals, tangents):
     limits, dt, pos, vel, acc = primals
     (lo, hi, status), (t_lo, t_hi, _) = jax.jvp(_range_with_status, primals, tangents)
-    y, case = _extended(limits, dt, pos, vel, acc, lo, hi, status)
+    prepared = _setup(limits, dt, pos, vel, acc)
+    y, case = _extended(prepared, lo, hi, status)
     y = jax.lax.stop_gradient(y)
     # Cap: its own derivative. Root: implicit function theorem on the residual,
     # dg = g_y dy + g_args d(args) = 0.
     t_base = jnp.stack([t_hi, -t_lo])
-    _, (_, _, t_cap) = jax.jvp(lambda *a: _brackets(*a, lo, hi), primals, tangents)
+    _, (_, _, t_cap) = jax.jvp(lambda *a: _brackets(_setup(*a), lo, hi), primals, tangents)
     sign = jnp.array([1.0, -1.0], y.dtype).reshape((2,) + (1,) * (y.ndim - 1))
     _, g_args = jax.jvp(lambda *a: _residual(*a, sign * y), primals, tangents)
-    _, g_y = jax.jvp(lambda v: _residual(limits, dt, pos, vel, acc, sign * v), (y,),
+    _, g_y = jax.jvp(lambda v: _residual_at(prepared, sign * v), (y,),
                      (jnp.ones_like(y),))
     slope_ok = g_y > 0
     t_root = jnp.where(slope_ok, -g_args / jnp.where(slope_ok, g_y, 1.0), 0.0)

@@ -701,6 +701,17 @@ def _range_with_status(limits: JointLimits, dt, pos, vel, acc):
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
     upper, lower = _sides(limits, dt, dtype)
+    return _range_from_sides(upper, lower, dt, pos, vel, acc)
+
+
+def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc):
+    """:func:`_range_with_status` on sides prepared by :func:`_sides`.
+
+    For callers that evaluate many states under the same limits and dt (the
+    lookahead range's root finding): the sides, with their brake-scale
+    bisection, are then computed once. ``pos, vel, acc`` are in the sides'
+    dtype; every operand broadcasts to one shape.
+    """
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
     upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
 
