@@ -18,12 +18,19 @@ setpoint lies in the next range), so the lookahead range contains the base
 range; the base range stays the starting point of each end's bracket, so the
 result is never narrower.
 
-Guarantee: each accepted end leaves a state whose own safe range is non-empty,
-so the base range's guarantee takes over from there. That the accepted
-setpoints form an interval (so every setpoint between the ends is accepted
-too) is verified, not proven, as the base range's "no dead ends" is: by the
-continuous-time rollouts of ``tests/test_lookahead.py`` and by
-``benchmarks/tightness.py`` (which checks the range against the exact one).
+Guarantee: each accepted end leaves a state whose own safe range is non-empty
+with status OK, and so do that range's ends. Experimental, with two known
+defects (``xfail`` tests in ``tests/test_lookahead.py``, measured at 1 Hz on
+616 joint states of a random iiwa rollout):
+
+* the accepted setpoints are not always one interval: on 44 of those states,
+  setpoints strictly inside the range lead to a next range one of whose
+  ends leads to a flagged or empty state; the continuous-time rollouts of
+  the tests did not meet one;
+* the implicit gradients at the roots do not match central differences
+  (530 of 616 ends); they are finite.
+
+``benchmarks/tightness.py`` checks the range against the exact one.
 
 Cost: each bracketing iteration evaluates the base range at the candidates'
 next states (both ends at once), so a call costs about
@@ -78,8 +85,9 @@ def lookahead_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, 
     Where the base status is not OK the base result is returned unchanged.
     float64 only (a ``ValueError`` otherwise): in float32, 1 Hz bang-bang
     rollouts reached flagged states, not yet understood.
-    Works under ``jit``, ``vmap`` and ``grad`` (implicit gradients at the
-    ends that moved); validated eagerly like the base function.
+    Works under ``jit`` and ``vmap``; validated eagerly like the base
+    function. Differentiable, but its gradients are known to be wrong (see
+    the module docstring): use the base range to differentiate.
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
     dtype = _float_dtype(pos, vel, acc)
