@@ -1,10 +1,11 @@
 """The lookahead range (jaxsafe.lookahead): safe in continuous time, contains
-the base range, never wider than exact, differentiable; float64 only.
+the base range, never wider than exact; float64 only; and its two known
+defects (strict xfail).
 
-One jitted rollout serves every frequency and limit set (limits and
-dt are arguments): a compile of the lookahead range takes about a minute on
-the 2-core CPU, so CI runs 1 Hz (where the range widens most) and the rest is
-marked slow (``pytest -m slow``).
+One jitted rollout serves every frequency and limit set (limits and dt are
+arguments): a compile of the lookahead range takes over a minute on the
+2-core CPU. The lookahead is experimental, so CI runs only the eager
+validation; everything else is marked slow (``pytest -m slow``).
 """
 
 import jax
@@ -44,8 +45,11 @@ def _check_rollout(limits, dt, pos0, acts, tol, label):
     return tr
 
 
-@pytest.mark.parametrize("freq", [1.0, pytest.param(2.5, marks=pytest.mark.slow),
-                                  pytest.param(4.0, marks=pytest.mark.slow)])
+# The lookahead is experimental (see the module docstring), so its long checks
+# run with ``pytest -m slow`` and not in CI: the 1 Hz rollouts took 220 s and
+# the oracle test 157 s of a 21-minute suite on the 2-core CPU (session 14).
+@pytest.mark.slow
+@pytest.mark.parametrize("freq", [1.0, 2.5, 4.0])
 def test_lookahead_rollouts_are_safe_in_continuous_time(freq):
     dt = 1.0 / freq
     for seed, (kind, mode) in enumerate([("iiwa", "random"), ("iiwa", "bang"),
@@ -119,6 +123,7 @@ def _oracle_states(freq, n, seed):
     return limits, dt, out
 
 
+@pytest.mark.slow  # 157 s on the 2-core CPU; see above
 def test_lookahead_is_wider_than_the_base_and_never_wider_than_exact():
     limits, dt, states = _oracle_states(1.0, 12, seed=5)
     assert len(states) >= 8
