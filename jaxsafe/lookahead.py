@@ -33,8 +33,8 @@ defects (``xfail`` tests in ``tests/test_lookahead.py``, measured at 1 Hz on
 ``benchmarks/tightness.py`` checks the range against the exact one.
 
 Cost: each bracketing iteration evaluates the base range at the candidates'
-next states (both ends at once), so a call costs about
-``6 * (LOOKAHEAD_ITERATIONS + 2) + 1`` base evaluations.
+next states and at the states after that range's ends (both ends at once):
+85x the base range's time per call (``benchmarks/lookahead_cost.py``).
 """
 
 from __future__ import annotations
@@ -47,15 +47,13 @@ from jaxsafe.kinematics import interval_extrema, step
 from jaxsafe.limits import JointLimits
 from jaxsafe.ranges import (
     FEASIBILITY_TOL,
-    LIMIT_MARGIN,
     Status,
-    _accepted_upper_bound,
-    _bounds,
     _bracket,
     _check_inputs,
     _float_dtype,
     _range_from_sides,
     _range_with_status,
+    _search_bounds,
     _sides,
 )
 
@@ -172,14 +170,9 @@ def _brackets(prepared, lo, hi):
     ``[start, cap]``.
     """
     dtype, upper, lower, dt, pos, vel, acc = prepared
-    tol = FEASIBILITY_TOL[np.dtype(dtype)] + LIMIT_MARGIN[np.dtype(dtype)]
-
-    def cap(side, p, v, a):
-        bottom, top = _bounds(side, a)
-        return jnp.clip(_accepted_upper_bound(side, dt, p, v, a, tol), bottom, top)
-
     start = jnp.stack([hi, -lo])
-    caps = jnp.stack([cap(upper, pos, vel, acc), cap(lower, -pos, -vel, -acc)])
+    caps = jnp.stack([_search_bounds(upper, dt, pos, vel, acc)[2],
+                      _search_bounds(lower, dt, -pos, -vel, -acc)[2]])
     sign = jnp.array([1.0, -1.0], dtype).reshape((2,) + (1,) * pos.ndim)
     return sign, start, jnp.maximum(caps, start)
 

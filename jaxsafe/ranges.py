@@ -459,6 +459,16 @@ def _accepted_upper_bound(side: _Side, dt, pos, vel, acc, tol):
     return jnp.minimum(x_vel, x_pos)
 
 
+def _search_bounds(side: _Side, dt, pos, vel, acc):
+    """``(bottom, top, cap)``: the jerk/acceleration bounds and, inside them,
+    the closed-form bound above which nothing is accepted (so the search
+    stays below it)."""
+    flag_tol = FEASIBILITY_TOL[np.dtype(pos.dtype)] + LIMIT_MARGIN[np.dtype(pos.dtype)]
+    bottom, top = _bounds(side, acc)
+    cap = jnp.clip(_accepted_upper_bound(side, dt, pos, vel, acc, flag_tol), bottom, top)
+    return bottom, top, cap
+
+
 def _solve(side: _Side, dt, pos, vel, acc):
     """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom.
 
@@ -546,9 +556,7 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
         raise ValueError(f"SOLVER_ITERATIONS must be even, got {SOLVER_ITERATIONS}")
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
     flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
-    bottom, top = _bounds(side, acc)
-    # Nothing above the closed-form bound is accepted: search below it.
-    cap = jnp.clip(_accepted_upper_bound(side, dt, pos, vel, acc, flag_tol), bottom, top)
+    bottom, top, cap = _search_bounds(side, dt, pos, vel, acc)
 
     def r(x):
         return _residual(side, dt, pos, vel, acc, x)
