@@ -26,7 +26,11 @@ defects (``xfail`` tests in ``tests/test_lookahead.py``, measured at 1 Hz on
 * the accepted setpoints are not always one interval: on 44 of those states,
   setpoints strictly inside the range lead to a next range one of whose
   ends leads to a flagged or empty state; the continuous-time rollouts of
-  the tests did not meet one;
+  the tests did not meet one. All such setpoints lie outside the base
+  range; the states they lead to are base-OK states from which the base
+  range itself is not safe (its end leads to an EMPTY state, a true dead
+  end at 33 of 223; ``jaxsafe.ranges``, "Why no dead ends"), so checking
+  more setpoints would not make the extension sound;
 * the implicit gradients at the roots do not match central differences
   (530 of 616 ends); they are finite.
 

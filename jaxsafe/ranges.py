@@ -36,7 +36,15 @@ Why no dead ends: the setpoint accepted now promises its certificate; one
 step later the certificate's next setpoint (:func:`_certificate_tail`) is
 accepted by this side by construction, and the floors above make the opposite
 side accept it too. This is verified, not proven in general: by the rollouts
-of ``tests/test_safety.py`` (1 Hz to 1 kHz) and ``benchmarks/safety_campaign.py``.
+of ``tests/test_safety.py`` (1 Hz to 1 kHz) and ``benchmarks/safety_campaign.py``,
+all from rest. It does not hold from every state with status OK: each side's
+certificate keeps only that side's limits, and where the two continue
+differently no single continuation may keep both. Found at 1 Hz from a state
+the experimental lookahead range led to (joint moving fast toward ``pos_min``:
+the lower side's return overshoots ``vel_max`` because its rebound floor is
+unattainable, the upper side's ramp-down would cross ``pos_min``); the range's
+lower end there is 3.9e-5 rad/s^2 below the exact one and leads to a dead end
+(``tests/test_safety.py``, ``xfail``).
 
 Each residual is monotone in ``x``; the largest accepted ``x`` inside the jerk
 and acceleration bounds is found by a bracketing root finder that only ever
@@ -693,6 +701,13 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
       interval and leaves a state whose range is again non-empty, as long as
       ``status == Status.OK``; otherwise see :class:`Status`. The dtype
       follows the state (float32 or float64); ``status`` is int32.
+
+    Scope of the guarantee: verified (not proven) for states reached from
+    rest inside the limits by setpoints inside the range (the module
+    docstring says how). Status OK alone does not imply it: at 1 Hz some
+    states that such rollouts do not reach have a range wider than exact,
+    whose end leads to a state with no safe setpoint
+    (``tests/test_safety.py``, an ``xfail`` test).
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
     return _range_with_status(limits, dt, pos, vel, acc)

@@ -123,3 +123,49 @@ def test_float32_campaign_replays_are_safe():
         worst = np.asarray(worst).reshape(4, -1).max(axis=1)
         assert (worst <= 0).all(), f"{spec}: signed excess (pos, vel, acc, jerk) {worst}"
         assert (np.asarray(counts) == 0).all(), f"{spec}: empty, non-finite, flagged {counts}"
+
+
+# A state with status OK whose range is wider than exact (session 15). Joint 1
+# of the iiwa at 1 Hz, moving fast toward pos_min: the lower side accepts its
+# lower end through the return certificate, whose return to acceleration 0
+# then ends above vel_max (its rebound floor is unattainable and falls back
+# to 0); the upper side accepts the same end through its own certificate,
+# which ramps the acceleration down at once and so would cross pos_min. No
+# single continuation keeps both, and the state that end leads to has no safe
+# setpoint at all (the exact oracle agrees). It was reached by the
+# experimental lookahead range (tests/test_lookahead.py, the grid test); the
+# rollouts here, from rest and with the base range alone, never reach such a
+# state (a 201-point grid inside the base range at all 616 states of that
+# test's rollout: every successor and the states after its range's ends OK).
+OFF_DISTRIBUTION_STATE = (1, -0.762793408626477, -1.470471890314789, -1.620891796013322)
+
+
+def _off_distribution_case():
+    from oracle import exact_range
+
+    dt = 1.0
+    limits = js.JointLimits.iiwa7(dt)
+    j, p, v, a = OFF_DISTRIBUTION_STATE
+    state = [np.zeros(7) for _ in range(3)]
+    for arr, value in zip(state, (p, v, a)):
+        arr[j] = value
+    lo, hi, status = (np.asarray(x)[j] for x in
+                      js.safe_acceleration_range_with_status(limits, dt, *state))
+    lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+    exact_lo, exact_hi = exact_range(lim, dt, p, v, a, tol=1e-9)
+    p2, v2 = (float(np.asarray(x)) for x in js.step(p, v, a, lo, dt))
+    dead = np.isnan(exact_range(lim, dt, p2, v2, float(lo), tol=1e-9)[0])
+    if status != js.Status.OK or not exact_lo < exact_hi:  # the premise, not the defect
+        raise RuntimeError(f"premise changed: status {status}, exact [{exact_lo}, {exact_hi}]")
+    return lo, hi, exact_lo, exact_hi, dead, float(lim["acc_max"] - lim["acc_min"])
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known defect (session 15): from some states with status OK that rollouts from rest do "
+    "not reach, the range is wider than exact (lower end 3.9e-5 rad/s^2 below) and its end "
+    "leads to a state with no safe setpoint"))
+def test_range_from_an_off_distribution_ok_state_is_never_wider_than_exact():
+    lo, hi, exact_lo, exact_hi, dead, span = _off_distribution_case()
+    slack = 10 * 1e-9 * span  # the oracle's ends are outer bounds within its tolerance
+    assert lo >= exact_lo - slack and hi <= exact_hi + slack, (lo, hi, exact_lo, exact_hi)
+    assert not dead, "the range's lower end leads to a state with no safe setpoint"
