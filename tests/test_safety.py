@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import FREQUENCIES, actions, random_limits, reference_violations
+from oracle import exact_range
 
 import jaxsafe as js
 
@@ -138,11 +139,14 @@ def test_float32_campaign_replays_are_safe():
 # state (a 201-point grid inside the base range at all 616 states of that
 # test's rollout: every successor and the states after its range's ends OK).
 OFF_DISTRIBUTION_STATE = (1, -0.762793408626477, -1.470471890314789, -1.620891796013322)
+ORACLE_TOL = 1e-9  # the oracle's tolerance, as in benchmarks/tightness.py
 
 
-def _off_distribution_case():
-    from oracle import exact_range
-
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "known defect (session 15): from some states with status OK that rollouts from rest do "
+    "not reach, the range is wider than exact (lower end 3.9e-5 rad/s^2 below) and its end "
+    "leads to a state with no safe setpoint"))
+def test_range_from_an_off_distribution_ok_state_is_never_wider_than_exact():
     dt = 1.0
     limits = js.JointLimits.iiwa7(dt)
     j, p, v, a = OFF_DISTRIBUTION_STATE
@@ -152,20 +156,12 @@ def _off_distribution_case():
     lo, hi, status = (np.asarray(x)[j] for x in
                       js.safe_acceleration_range_with_status(limits, dt, *state))
     lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
-    exact_lo, exact_hi = exact_range(lim, dt, p, v, a, tol=1e-9)
-    p2, v2 = (float(np.asarray(x)) for x in js.step(p, v, a, lo, dt))
-    dead = np.isnan(exact_range(lim, dt, p2, v2, float(lo), tol=1e-9)[0])
+    exact_lo, exact_hi = exact_range(lim, dt, p, v, a, tol=ORACLE_TOL)
     if status != js.Status.OK or not exact_lo < exact_hi:  # the premise, not the defect
         raise RuntimeError(f"premise changed: status {status}, exact [{exact_lo}, {exact_hi}]")
-    return lo, hi, exact_lo, exact_hi, dead, float(lim["acc_max"] - lim["acc_min"])
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "known defect (session 15): from some states with status OK that rollouts from rest do "
-    "not reach, the range is wider than exact (lower end 3.9e-5 rad/s^2 below) and its end "
-    "leads to a state with no safe setpoint"))
-def test_range_from_an_off_distribution_ok_state_is_never_wider_than_exact():
-    lo, hi, exact_lo, exact_hi, dead, span = _off_distribution_case()
-    slack = 10 * 1e-9 * span  # the oracle's ends are outer bounds within its tolerance
+    # The oracle's ends are outer bounds within its tolerance.
+    slack = 10 * ORACLE_TOL * (lim["acc_max"] - lim["acc_min"])
     assert lo >= exact_lo - slack and hi <= exact_hi + slack, (lo, hi, exact_lo, exact_hi)
+    p2, v2 = (float(np.asarray(x)) for x in js.step(p, v, a, lo, dt))
+    dead = np.isnan(exact_range(lim, dt, p2, v2, float(lo), tol=ORACLE_TOL)[0])
     assert not dead, "the range's lower end leads to a state with no safe setpoint"
