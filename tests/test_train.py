@@ -344,6 +344,37 @@ def test_wall_clock_budget_stops_after_a_logged_evaluation(run, tmp_path):
     assert [p.name for p in _complete(out)] == [final.name]
 
 
+def test_warm_start_starts_from_the_other_runs_policy(run, tmp_path, capsys):
+    """--init-from: a new run whose first evaluation is the source's final
+    policy. From rest at zero the deterministic evaluation repeats one episode,
+    so its reward equals the source's last evaluation; a policy of another
+    architecture, or a path with no checkpoint, is an error naming init_from."""
+    from train import checkpoints
+
+    out = tmp_path / "warm"
+    done = subprocess.run(_train_cmd(out, "--max-seconds", "1e-6", "--init-from",
+                                     str(run["out"])), env=_env(2), capture_output=True,
+                          text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-3000:]
+    source = checkpoints.latest(run["out"] / "final")
+    config = json.loads((out / "config.json").read_text())
+    assert config["init_from"] == str(source.resolve())
+    first = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
+    last = json.loads((run["out"] / "metrics.jsonl").read_text().splitlines()[-1])
+    assert first["step"] == 0
+    np.testing.assert_allclose(first["eval/episode_reward"], last["eval/episode_reward"],
+                               rtol=1e-5)
+    fresh = json.loads((run["out"] / "metrics.jsonl").read_text().splitlines()[0])
+    assert first["eval/episode_reward"] != fresh["eval/episode_reward"]  # not a fresh policy
+    code, err = _cli(["--task", "velocity_max", "--freq", "20", "--out", str(tmp_path / "x"),
+                      "--no-progress", *TINY, "--set", "policy_architecture=per_joint",
+                      "--init-from", str(source)], capsys)
+    assert code == 2 and "init_from" in err and "does not fit" in err
+    code, err = _cli(["--out", str(tmp_path / "y"), "--init-from", str(tmp_path)], capsys)
+    assert code == 2 and "init_from" in err
+    assert not (tmp_path / "y").exists()
+
+
 def test_reference_is_safe_and_near_the_papers_optimum():
     import jaxsafe as js
     from train.reference import reference_episode

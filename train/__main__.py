@@ -3,7 +3,9 @@
 ``--out runs/NAME`` names the run folder (default ``runs/<task>_<freq>hz_<mode>_<preset>``);
 ``--resume`` continues the run in ``--out`` from its last complete checkpoint
 (task, frequency, mode and preset default to the saved ones and must match
-them if given). Uses every local device (brax PPO's multi-device path).
+them if given); ``--init-from CHECKPOINT`` starts a new run from another
+run's policy (a warm start, e.g. 240 Hz from a 20 Hz policy). Uses every
+local device (brax PPO's multi-device path).
 On jax 0.7-0.10 it adds XLA's CPU fusion flag first (:mod:`jaxsafe.xla_flags`).
 """
 
@@ -44,12 +46,15 @@ def parse(argv=None) -> argparse.Namespace:
                    help="override any preset field (VALUE parsed as JSON), repeatable")
     p.add_argument("--env", default=None,
                    help='extra env config as JSON, e.g. \'{"episode_seconds": 5}\'')
+    p.add_argument("--init-from", default=None, metavar="CHECKPOINT",
+                   help="warm start: the policy (and observation statistics) of a checkpoint "
+                        "folder or of a run folder's final parameters; value network afresh")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
 
 def build_config(args: argparse.Namespace):
-    from train.runner import RunConfig, load_run_config
+    from train.runner import RunConfig, load_run_config, resolve_checkpoint
 
     saved = None
     if args.resume:
@@ -82,6 +87,10 @@ def build_config(args: argparse.Namespace):
             current = saved.task if key == "task" else saved.env.get(key)
             if value is not None and value != current:
                 mismatch[key] = (current, value)
+        if args.init_from is not None:
+            given_source = str(resolve_checkpoint(args.init_from))
+            if given_source != saved.init_from:
+                mismatch["init_from"] = (saved.init_from, given_source)
         if mismatch:
             raise ValueError("resume: arguments differ from the saved run: " + ", ".join(
                 f"{k} saved {a!r} given {b!r}" for k, (a, b) in mismatch.items()))
@@ -92,7 +101,7 @@ def build_config(args: argparse.Namespace):
     return RunConfig.create(task=args.task or "velocity_max", freq=args.freq or 20.0,
                             action_mode=args.action_mode or "safe",
                             preset=args.preset or "smoke", env_overrides=env_overrides,
-                            preset_overrides=overrides)
+                            preset_overrides=overrides, init_from=args.init_from)
 
 
 def main(argv=None) -> int:

@@ -61,12 +61,19 @@ class RunConfig:
     preset_name: str
     preset: Preset
     env: dict[str, Any]
+    init_from: str | None = None  # warm start: a checkpoint folder (see :func:`train`)
 
     @classmethod
     def create(cls, task: str, freq: float, action_mode: str, preset: str = "smoke",
                env_overrides: dict[str, Any] | None = None,
-               preset_overrides: dict[str, Any] | None = None) -> RunConfig:
-        """Validate eagerly (``ValueError`` naming the field) and build a config."""
+               preset_overrides: dict[str, Any] | None = None,
+               init_from: str | pathlib.Path | None = None) -> RunConfig:
+        """Validate eagerly (``ValueError`` naming the field) and build a config.
+
+        ``init_from``: a checkpoint folder, or a run folder (its final
+        parameters), to start the policy from; stored as the absolute path of
+        the checkpoint folder.
+        """
         if not isinstance(task, str) or not task:
             raise ValueError(f"task must be a non-empty string, got {task!r}")
         if isinstance(freq, bool) or not isinstance(freq, (int, float)) \
@@ -85,16 +92,35 @@ class RunConfig:
         if chosen.backend is not None and _env_has_field(task, "backend"):
             env["backend"] = chosen.backend
         env.update(env_overrides or {})
-        return cls(task=task, preset_name=preset, preset=chosen, env=env)
+        source = None if init_from is None else str(resolve_checkpoint(init_from))
+        return cls(task=task, preset_name=preset, preset=chosen, env=env, init_from=source)
 
     def to_json(self) -> dict[str, Any]:
-        return {"task": self.task, "preset_name": self.preset_name,
+        data = {"task": self.task, "preset_name": self.preset_name,
                 "preset": self.preset.to_dict(), "env": dict(self.env)}
+        if self.init_from is not None:  # absent otherwise: older run folders stay equal
+            data["init_from"] = self.init_from
+        return data
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> RunConfig:
         return cls(task=data["task"], preset_name=data["preset_name"],
-                   preset=Preset.from_dict(data["preset"]), env=dict(data["env"]))
+                   preset=Preset.from_dict(data["preset"]), env=dict(data["env"]),
+                   init_from=data.get("init_from"))
+
+
+def resolve_checkpoint(path: str | pathlib.Path) -> pathlib.Path:
+    """The complete checkpoint that ``path`` names: a checkpoint folder itself,
+    or a run folder's final parameters (else its latest checkpoint).
+    ``ValueError`` naming ``init_from`` if there is none."""
+    folder = pathlib.Path(path).resolve()
+    if (folder / checkpoints.MANIFEST).is_file():
+        return folder
+    for root in (folder / "final", folder / "checkpoints"):
+        if checkpoints.complete_checkpoints(root):
+            return checkpoints.latest(root)
+    raise ValueError(f"init_from: {path} is neither a complete checkpoint folder nor a run "
+                     "folder with one")
 
 
 def _env_has_field(task: str, field: str) -> bool:
@@ -274,9 +300,13 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     """Train ``config`` into run folder ``out`` (resuming from its last checkpoint).
 
     Without ``resume`` the folder must not hold a run already (``ValueError``:
-    nothing is overwritten). With ``resume`` the folder's ``config.json`` must
-    equal ``config`` and a complete, verified checkpoint must exist
-    (``checkpoints.CheckpointError`` otherwise, before anything is written);
+    nothing is overwritten). ``config.init_from`` (warm start, e.g. a 240 Hz
+    run from a 20 Hz policy): the run starts at step 0 with the policy and
+    observation statistics of that checkpoint and a fresh value network; a
+    checkpoint of another architecture or observation size is a ``ValueError``.
+    With ``resume`` the folder's ``config.json`` must equal ``config`` and a
+    complete, verified checkpoint must exist (``checkpoints.CheckpointError``
+    otherwise, before anything is written);
     training continues from its parameters and step up to the same total.
     ``max_devices`` limits the local devices used (default: all of them).
     """
@@ -298,6 +328,11 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
         start_step = manifest["step"]
     elif (out / CONFIG).exists() or ckpt_root.exists():
         raise ValueError(f"out: {out} already holds a run; pass --resume or another --out")
+    elif config.init_from is not None:
+        try:
+            restore, _ = checkpoints.load(config.init_from)
+        except checkpoints.CheckpointError as exc:
+            raise ValueError(f"init_from: {exc}") from exc
 
     env = env_factory(config)
     episode_length = int(env.episode_length)
@@ -331,6 +366,9 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
         observation_size=env.observation_size, action_size=env.action_size,
         normalize_observations=config.preset.normalize_observations,
         network_factory=network_factory)
+    if config.init_from is not None and not resume:
+        _check_warm_start(restore, network_factory, env.observation_size, env.action_size,
+                          config.init_from)
     eval_every = total / (config.preset.num_evals - 1)
     num_evals = max(math.ceil(remaining / eval_every - 1e-9), 1) + 1
     kwargs.update(num_timesteps=max(remaining, 0), num_evals=num_evals)
@@ -364,7 +402,11 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
             _, params, _ = ppo.train(
                 environment=env, network_factory=network_factory,
                 progress_fn=progress_fn, policy_params_fn=policy_params_fn,
-                restore_params=restore, max_devices_per_host=n_dev, **kwargs)
+                restore_params=restore, max_devices_per_host=n_dev,
+                # A warm start keeps the policy and the observation statistics
+                # only: the value of a state depends on the frequency (discount
+                # per step, rewards per second), so it starts afresh.
+                restore_value_fn=resume or config.init_from is None, **kwargs)
             final_step = last["step"]
         else:
             params, final_step = restore, start_step
@@ -383,6 +425,27 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
                    stopped_early=stopped_early)
     (out / SUMMARY).write_text(json.dumps(summary, indent=1, sort_keys=True))
     return TrainResult(params=params, step=final_step, out=out, summary=summary)
+
+
+def _check_warm_start(params, network_factory, observation_size, action_size,
+                      source: str) -> None:
+    """``ValueError`` naming ``init_from`` unless the checkpoint's policy and
+    observation statistics have this run's tree structure and shapes."""
+    from brax.training.acme import running_statistics
+
+    nets = network_factory(observation_size, action_size,
+                           preprocess_observations_fn=running_statistics.normalize)
+    expected = nets.policy_network.init(jax.random.PRNGKey(0))
+
+    def layout(tree):
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        return treedef, [np.shape(leaf) for leaf in leaves]
+
+    mean_shape = np.shape(getattr(params[0], "mean", None))
+    if layout(params[1]) != layout(expected) or mean_shape != (observation_size,):
+        raise ValueError(f"init_from: the policy in {source} does not fit this run (another "
+                         "policy architecture, size or observation; observation statistics of "
+                         f"shape {mean_shape}, this run observes {observation_size})")
 
 
 def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> str:
