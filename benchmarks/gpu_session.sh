@@ -10,7 +10,7 @@
 # Stages: core (throughput + 1e9 float32 joint-step safety campaign),
 # kernels (how the range compiles: kernels and speed per solver variant),
 # envs (environment throughput; bopenv: ball on plate alone), vm20 / vm240 (safe velocity maximization,
-# paper preset, trained and evaluated), soft / hard (the penalty
+# paper preset, trained and evaluated; vm240warm: 240 Hz from vm20's policy), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), soft240 / hard240 (the same at 240 Hz),
 # bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
 # bop_in_place@F / bop_on_plate@F for F in 240, 120, 2.5; sweep:NAME:FIELD=VALUE/...
@@ -69,6 +69,16 @@ for stage in "$@"; do
       --tasks ball_on_plate --envs 8192,2048 --tag gpu_bop ;;
     vm20) train_eval vm20_safe 330 240 --task velocity_max --freq 20 --action-mode safe ;;
     vm240) train_eval vm240_safe 330 240 --task velocity_max --freq 240 --action-mode safe ;;
+    vm240warm)
+      # 240 Hz started from the 20 Hz policy of the vm20 stage (train
+      # --init-from; same TRAIN_EXTRA architecture): run both in one
+      # gpu_parallel.sh call. Waits for that run's complete final parameters.
+      for _ in $(seq 420); do
+        ls runs/vm20_safe/final/*/manifest.json >/dev/null 2>&1 && break
+        sleep 1
+      done
+      train_eval vm240_warm 300 200 --task velocity_max --freq 240 --action-mode safe \
+        --init-from runs/vm20_safe ;;
     soft|hard|soft240|hard240)
       mode=penalty_${stage%240} freq=20
       [ "$stage" != "${stage%240}" ] && freq=240
