@@ -83,7 +83,14 @@ def _p(x):
 
 def _card(ev: dict) -> str:
     d = ev.get("train_devices") or {}
-    return f"{d.get('count', '?')} x {d.get('kind', '?')}, preset {ev.get('preset', '?')}"
+    card = f"{d.get('count', '?')} x {d.get('kind', '?')}, preset {ev.get('preset', '?')}"
+    run = pathlib.Path(ev["run"])
+    trained_by = pathlib.Path(ev.get("trained_by") or run)
+    if trained_by.resolve() != run.resolve():  # a policy evaluated where it was not trained
+        card += f", policy of {trained_by.name}"
+    if ev.get("init_from"):  # .../<source run>/final/<step>
+        card += f", warm start from {pathlib.Path(ev['init_from']).parent.parent.name}"
+    return card
 
 
 def _wall(ev: dict) -> str:

@@ -332,7 +332,16 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
 
             result["no_adaptations"] = _summaries(
                 episode_metrics(env, no_adaptations_policy(env), episodes, seed))
-    rows = _read_metrics(run)
+    # A checkpoint of another run (a policy evaluated where it was not trained,
+    # e.g. a 20 Hz policy at 240 Hz): training time, devices and the warm
+    # start are that run's, and this run's learning curve is not its own.
+    owner = pathlib.Path(checkpoint).resolve().parent.parent
+    own = owner == run.resolve()
+    trained_by = run if own else owner
+    result["trained_by"] = str(trained_by)
+    result["init_from"] = load_run_config(trained_by).init_from \
+        if (trained_by / "config.json").is_file() else None
+    rows = _read_metrics(run) if own else []
     conv = convergence(rows)
     if conv is not None:
         conv["trajectories"] = conv["step"] / result["episode_length"]
@@ -340,7 +349,7 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
     result["eval_interval_steps"] = (int(rows[1]["step"] - rows[0]["step"])
                                      if len(rows) > 1 else None)
     result["first_avg_velocity_0.90"] = first_reaching(rows, 0.90)
-    summary_path = run / SUMMARY
+    summary_path = trained_by / SUMMARY
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
         result["train_wall_s"] = summary.get("wall_s")
@@ -370,7 +379,10 @@ def markdown(r: dict[str, Any]) -> str:
              f"{r['episode_length']} steps (seed {r['seed']})."
              + (f" Environment changed for this evaluation: "
                 f"{json.dumps(r['env_overrides'], sort_keys=True)}."
-                if r.get("env_overrides") else ""), "",
+                if r.get("env_overrides") else "")
+             + (f" Policy trained by {r['trained_by']}." if r.get("trained_by")
+                and r["trained_by"] != str(pathlib.Path(r["run"])) else "")
+             + (f" Warm start from {r['init_from']}." if r.get("init_from") else ""), "",
              "## Table I", "",
              "| avg velocity | violation rate | max pos (mean / max) | max vel (mean / max) |"
              " ct check: worst violation |", "|---|---|---|---|---|",
