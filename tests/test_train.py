@@ -382,6 +382,7 @@ def test_warm_start_starts_from_the_other_runs_policy(run, tmp_path, capsys):
                       "--no-progress", *TINY, "--set", "policy_architecture=per_joint",
                       "--init-from", str(source)], capsys)
     assert code == 2 and "init_from" in err and "does not fit" in err
+    assert not (tmp_path / "x").exists()  # refused before anything was written
     code, err = _cli(["--out", str(tmp_path / "y"), "--init-from", str(tmp_path)], capsys)
     assert code == 2 and "init_from" in err
     assert not (tmp_path / "y").exists()

@@ -345,6 +345,16 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     if kwargs["num_envs"] % n_dev:
         raise ValueError(f"preset.num_envs ({kwargs['num_envs']}) must divide by the "
                          f"{n_dev} local devices")
+    net_kwargs = {**network_kwargs(config.preset),
+                  **train_networks.prior_kwargs(config.preset.policy_architecture, env)}
+    network_factory = functools.partial(train_networks.make_ppo_networks, **net_kwargs)
+    net_config = ppo_checkpoint.network_config(
+        observation_size=env.observation_size, action_size=env.action_size,
+        normalize_observations=config.preset.normalize_observations,
+        network_factory=network_factory)
+    if config.init_from is not None and not resume:  # before anything is written
+        _check_warm_start(restore, network_factory, env.observation_size, env.action_size,
+                          config.init_from)
     total = kwargs["num_timesteps"]
     remaining = total - start_step
     out.mkdir(parents=True, exist_ok=True)
@@ -359,16 +369,6 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
         segment = max(segment, int(manifest["meta"].get("segment", -1)) + 1)
     logger = _Logger(out, total, start_step, wall_before, progress)
 
-    net_kwargs = {**network_kwargs(config.preset),
-                  **train_networks.prior_kwargs(config.preset.policy_architecture, env)}
-    network_factory = functools.partial(train_networks.make_ppo_networks, **net_kwargs)
-    net_config = ppo_checkpoint.network_config(
-        observation_size=env.observation_size, action_size=env.action_size,
-        normalize_observations=config.preset.normalize_observations,
-        network_factory=network_factory)
-    if config.init_from is not None and not resume:
-        _check_warm_start(restore, network_factory, env.observation_size, env.action_size,
-                          config.init_from)
     eval_every = total / (config.preset.num_evals - 1)
     num_evals = max(math.ceil(remaining / eval_every - 1e-9), 1) + 1
     kwargs.update(num_timesteps=max(remaining, 0), num_evals=num_evals)
