@@ -57,7 +57,7 @@ from train import checkpoints  # noqa: E402
 from train.presets import network_kwargs  # noqa: E402
 from train.runner import METRICS, SUMMARY, RunConfig, load_run_config, make_env  # noqa: E402
 
-__all__ = ["load_policy", "episode_metrics", "convergence", "evaluate",
+__all__ = ["load_policy", "episode_metrics", "convergence", "evaluate", "provenance",
            "first_reaching", "optimal_reference", "TABLE3_METRICS", "CONVERGENCE_FRACTION"]
 
 # Table II's convergence point: the reward gain first reaches this fraction of
@@ -279,6 +279,19 @@ def evaluation_name(tag: str | None) -> str:
     return "evaluation" if tag is None else f"evaluation_{tag}"
 
 
+def provenance(run: pathlib.Path, checkpoint: str | pathlib.Path
+               ) -> tuple[pathlib.Path, str | None]:
+    """``(trained_by, init_from)``: the run folder whose training produced
+    ``checkpoint`` (``run`` itself for its own checkpoints and final
+    parameters; for a checkpoint of another run, e.g. a 20 Hz policy
+    evaluated at 240 Hz, that run, whose wall-clock and devices then count and
+    whose learning curve is not ``run``'s), and that run's warm start."""
+    owner = pathlib.Path(checkpoint).resolve().parent.parent  # <run>/<final|checkpoints>/<step>
+    trained_by = run if owner == pathlib.Path(run).resolve() else owner
+    config = trained_by / "config.json"
+    return trained_by, load_run_config(trained_by).init_from if config.is_file() else None
+
+
 def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
              checkpoint: str | pathlib.Path | None = None,
              env_factory: Callable[[RunConfig], Any] = make_env,
@@ -332,15 +345,9 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
 
             result["no_adaptations"] = _summaries(
                 episode_metrics(env, no_adaptations_policy(env), episodes, seed))
-    # A checkpoint of another run (a policy evaluated where it was not trained,
-    # e.g. a 20 Hz policy at 240 Hz): training time, devices and the warm
-    # start are that run's, and this run's learning curve is not its own.
-    owner = pathlib.Path(checkpoint).resolve().parent.parent
-    own = owner == run.resolve()
-    trained_by = run if own else owner
+    trained_by, result["init_from"] = provenance(run, checkpoint)
     result["trained_by"] = str(trained_by)
-    result["init_from"] = load_run_config(trained_by).init_from \
-        if (trained_by / "config.json").is_file() else None
+    own = trained_by == run
     rows = _read_metrics(run) if own else []
     conv = convergence(rows)
     if conv is not None:
