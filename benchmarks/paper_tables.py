@@ -83,13 +83,13 @@ def _p(x):
 
 def _card(ev: dict) -> str:
     d = ev.get("train_devices") or {}
+    from train.checkpoints import run_folder
+
     card = f"{d.get('count', '?')} x {d.get('kind', '?')}, preset {ev.get('preset', '?')}"
-    run = pathlib.Path(ev["run"])
-    trained_by = pathlib.Path(ev.get("trained_by") or run)
-    if trained_by.resolve() != run.resolve():  # a policy evaluated where it was not trained
-        card += f", policy of {trained_by.name}"
-    if ev.get("init_from"):  # .../<source run>/final/<step>
-        card += f", warm start from {pathlib.Path(ev['init_from']).parent.parent.name}"
+    if ev.get("trained_by", ev["run"]) != ev["run"]:  # a policy evaluated where not trained
+        card += f", policy of {pathlib.Path(ev['trained_by']).name}"
+    if ev.get("init_from"):
+        card += f", warm start from {run_folder(ev['init_from']).name}"
     return card
 
 

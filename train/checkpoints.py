@@ -25,7 +25,7 @@ import pathlib
 from typing import Any
 
 __all__ = ["CheckpointError", "save", "complete_checkpoints", "latest", "load", "verify",
-           "MANIFEST"]
+           "run_folder", "MANIFEST"]
 
 MANIFEST = "manifest.json"
 _STEP_DIGITS = 12  # brax names checkpoint folders f"{step:012d}"
@@ -68,6 +68,11 @@ def save(root: str | pathlib.Path, step: int, params: Any, network_config: Any,
     tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True))
     tmp.replace(folder / MANIFEST)  # atomic: the manifest appears whole or not at all
     return folder
+
+
+def run_folder(checkpoint: str | pathlib.Path) -> pathlib.Path:
+    """The run folder a checkpoint belongs to: ``<run>/<checkpoints|final>/<step>``."""
+    return pathlib.Path(checkpoint).parent.parent
 
 
 def complete_checkpoints(root: str | pathlib.Path) -> list[pathlib.Path]:

@@ -286,7 +286,7 @@ def provenance(run: pathlib.Path, checkpoint: str | pathlib.Path
     parameters; for a checkpoint of another run, e.g. a 20 Hz policy
     evaluated at 240 Hz, that run, whose wall-clock and devices then count and
     whose learning curve is not ``run``'s), and that run's warm start."""
-    owner = pathlib.Path(checkpoint).resolve().parent.parent  # <run>/<final|checkpoints>/<step>
+    owner = checkpoints.run_folder(pathlib.Path(checkpoint).resolve())
     trained_by = run if owner == pathlib.Path(run).resolve() else owner
     config = trained_by / "config.json"
     return trained_by, load_run_config(trained_by).init_from if config.is_file() else None
