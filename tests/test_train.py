@@ -13,6 +13,7 @@ from __future__ import annotations
 import atexit
 import hashlib
 import json
+import logging
 import os
 import pathlib
 import shutil
@@ -325,26 +326,34 @@ def test_evaluate_with_changed_env_writes_a_tagged_file(run, tmp_path):
                                                     False, 8)])
 
 
-def test_wall_clock_budget_stops_after_a_logged_evaluation(run, tmp_path):
+@pytest.fixture(scope="module")
+def warm(run, tmp_path_factory) -> pathlib.Path:
+    """A warm start from the module's run with a budget of 1e-6 s: it stops
+    at its first evaluation after step 0. (Same programs as the module's run:
+    its compilation cache makes this one quick.)"""
+    out = tmp_path_factory.mktemp("warm") / "warm"
+    done = subprocess.run(_train_cmd(out, "--max-seconds", "1e-6", "--init-from",
+                                     str(run["out"])), env=_env(2), capture_output=True,
+                          text=True, timeout=RUN_TIMEOUT_S)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return out
+
+
+def test_wall_clock_budget_stops_after_a_logged_evaluation(warm):
     """--max-seconds stops at the first evaluation past the budget; that
-    evaluation is logged and its parameters are the final ones. (Same programs as
-    the module's run: its compilation cache makes this one quick.)"""
+    evaluation is logged and its parameters are the final ones."""
     from train import checkpoints
 
-    out = tmp_path / "run"
-    done = subprocess.run(_train_cmd(out, "--max-seconds", "1e-6"), env=_env(2),
-                          capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    assert done.returncode == 0, done.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = json.loads((warm / "summary.json").read_text())
     assert summary["stopped_early"] and 0 < summary["final_step"] < summary["total_steps"]
-    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in (warm / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [0, summary["final_step"]]
-    final = checkpoints.latest(out / "final")
+    final = checkpoints.latest(warm / "final")
     assert checkpoints.verify(final)["step"] == summary["final_step"]
-    assert [p.name for p in _complete(out)] == [final.name]
+    assert [p.name for p in _complete(warm)] == [final.name]
 
 
-def test_warm_start_starts_from_the_other_runs_policy(run, tmp_path, capsys):
+def test_warm_start_starts_from_the_other_runs_policy(run, warm, tmp_path, capsys):
     """--init-from: a new run whose first evaluation is the source's final
     policy. From rest at zero the deterministic evaluation repeats one episode,
     so its reward equals the source's last evaluation; a policy of another
@@ -352,10 +361,7 @@ def test_warm_start_starts_from_the_other_runs_policy(run, tmp_path, capsys):
     from train import checkpoints
 
     out = tmp_path / "warm"
-    done = subprocess.run(_train_cmd(out, "--max-seconds", "1e-6", "--init-from",
-                                     str(run["out"])), env=_env(2), capture_output=True,
-                          text=True, timeout=RUN_TIMEOUT_S)
-    assert done.returncode == 0, done.stderr[-3000:]
+    shutil.copytree(warm, out)  # evaluate writes into it
     source = checkpoints.latest(run["out"] / "final")
     config = json.loads((out / "config.json").read_text())
     assert config["init_from"] == str(source.resolve())
@@ -372,11 +378,11 @@ def test_warm_start_starts_from_the_other_runs_policy(run, tmp_path, capsys):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from paper_tables import tables
 
-    warm = evaluate(out, episodes=4, references=False)
-    assert warm["trained_by"] == str(out) and warm["init_from"] == str(source.resolve())
-    assert "warm start from run" in tables([warm])
+    result = evaluate(out, episodes=4, references=False)
+    assert result["trained_by"] == str(out) and result["init_from"] == str(source.resolve())
+    assert "warm start from run" in tables([result])
     assert provenance(out, source) == (run["out"].resolve(), None)
-    assert "policy of run" in tables([{**warm, "trained_by": str(run["out"]),
+    assert "policy of run" in tables([{**result, "trained_by": str(run["out"]),
                                        "init_from": None}])
     code, err = _cli(["--task", "velocity_max", "--freq", "20", "--out", str(tmp_path / "x"),
                       "--no-progress", *TINY, "--set", "policy_architecture=per_joint",
@@ -440,6 +446,62 @@ def test_device_put_replicated_shim():
     finally:
         if not had:
             del jax.device_put_replicated
+
+
+def _compilations(caplog) -> list[str]:
+    return [r.getMessage()[:80] for r in caplog.records if r.getMessage().startswith("Compiling")]
+
+
+def test_replicated_state_and_the_epochs_outputs_share_one_compilation(caplog):
+    """The shim's sharding is the one a brax pmap returns: a pmapped function
+    applied to its own outputs again does not compile again (with a mesh axis
+    of another name it did, and brax's training epoch compiled twice)."""
+    from brax.training.agents.ppo import train as ppo_train
+
+    from train.compat import PMAP_AXIS, device_put_replicated
+
+    assert ppo_train._PMAP_AXIS_NAME == PMAP_AXIS
+    double = jax.pmap(lambda x: 2.0 * x, axis_name=PMAP_AXIS)
+    x = device_put_replicated(np.arange(3.0, dtype=np.float32), jax.local_devices())
+    with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        double(double(double(x))).block_until_ready()
+    assert len(_compilations(caplog)) == 1, _compilations(caplog)
+
+
+def test_brax_evaluation_compiles_once(caplog):
+    """With install_committed_evaluator, brax's Evaluator compiles its
+    unroll once over three evaluations (twice without: the first donated
+    state was uncommitted, the later ones committed)."""
+    from brax import envs
+    from brax.training import acting
+
+    from train.compat import install_committed_evaluator
+
+    class Constant(envs.Env):  # every field keeps its dtype from reset to step
+        observation_size, action_size, backend = 2, 1, "none"
+
+        def reset(self, rng):
+            zero = jnp.zeros((), jnp.float32)
+            return envs.State(None, jnp.zeros(2, jnp.float32), zero, zero, {}, {})
+
+        def step(self, state, action):
+            return state.replace(obs=state.obs + action.sum(), reward=action.sum())
+
+    install_committed_evaluator()
+    assert install_committed_evaluator() is False  # installed once
+    env = envs.training.wrap(Constant(), episode_length=4)
+
+    def make_policy(params):
+        return lambda obs, key: (params * jnp.ones((obs.shape[0], 1), jnp.float32), {})
+
+    with jax.enable_x64(False):  # brax's wrappers mix dtypes under float64
+        evaluator = acting.Evaluator(env, make_policy, num_eval_envs=2, episode_length=4,
+                                     action_repeat=1, key=jax.random.PRNGKey(0))
+        params = jax.device_put(jnp.float32(0.5), jax.local_devices()[0])  # as brax's
+        with jax.log_compiles(), caplog.at_level(logging.WARNING):
+            for _ in range(3):
+                evaluator.run_evaluation(params, {})
+    assert evaluator._generate_eval_unroll._cache_size() == 1, _compilations(caplog)
 
 
 def test_config_validation_names_the_field():

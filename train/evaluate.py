@@ -57,8 +57,9 @@ from train import checkpoints  # noqa: E402
 from train.presets import network_kwargs  # noqa: E402
 from train.runner import METRICS, SUMMARY, RunConfig, load_run_config, make_env  # noqa: E402
 
-__all__ = ["load_policy", "episode_metrics", "convergence", "evaluate", "provenance",
-           "first_reaching", "optimal_reference", "TABLE3_METRICS", "CONVERGENCE_FRACTION"]
+__all__ = ["load_policy", "episode_metrics", "episode_metrics_of", "convergence", "evaluate",
+           "provenance", "first_reaching", "optimal_reference", "TABLE3_METRICS",
+           "CONVERGENCE_FRACTION"]
 
 # Table II's convergence point: the reward gain first reaches this fraction of
 # its final value (the paper's definition).
@@ -163,12 +164,40 @@ def episode_metrics(env, policy: Policy, episodes: int, seed: int = 0,
     (re-integrated worst violation, if the env exposes its setpoints), ``<m>_last`` /
     ``<m>_max`` for every other metric. ``chunk``: episodes per compiled rollout
     (default :data:`CHUNK`, :data:`MJX_CHUNK` for an environment on the mjx backend)."""
+    return episode_metrics_of(env, [policy], episodes, seed, chunk)[0]
+
+
+def episode_metrics_of(env, policies: list[Policy], episodes: int, seed: int = 0,
+                       chunk: int | None = None) -> list[dict[str, np.ndarray]]:
+    """:func:`episode_metrics` of each policy, from one compiled rollout.
+
+    The policies are the branches of a ``lax.switch`` on an index passed at run
+    time, so the environment's step (its safe ranges, or MJX's physics) is
+    compiled once for all of them instead of once each (16 s and 18.5 s for a
+    trained and a random policy of the test suite's tiny run, 2-core CPU).
+    Only the selected branch runs. Every policy sees the same episodes (the
+    same keys)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    if not policies:
+        raise ValueError("policies must name at least one policy")
     if chunk is None:
         chunk = MJX_CHUNK if getattr(env, "backend", None) == "mjx" else CHUNK
+
+    def act(key, obs, index):
+        if len(policies) == 1:  # no switch: the program of a single policy
+            return policies[0](key, obs)
+        return jax.lax.switch(index, policies, key, obs)
+
+    run = jax.jit(lambda key, n, index: _rollout(env, lambda k, o: act(k, o, index), key, n),
+                  static_argnums=1)
+    return [_episode_metrics(env, lambda key, n, i=i: run(key, n, jnp.int32(i)), episodes,
+                             seed, chunk) for i in range(len(policies))]
+
+
+def _episode_metrics(env, run, episodes: int, seed: int, chunk: int) -> dict[str, np.ndarray]:
+    """One policy's per-episode values; ``run(key, n)``: its compiled rollout."""
     steps = int(env.episode_length)
-    run = jax.jit(lambda key, n: _rollout(env, policy, key, n), static_argnums=1)
     parts: list[dict[str, np.ndarray]] = []
     key = jax.random.PRNGKey(seed)
     done = 0
@@ -332,19 +361,20 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
                               "preset": config.preset_name, "checkpoint": str(checkpoint),
                               "step": manifest["step"], "seed": seed,
                               "episode_length": int(env.episode_length)}
-    result["trained"] = _summaries(episode_metrics(env, policy, episodes, seed))
+    policies = {"trained": policy}
     if references:
-        result["random"] = _summaries(
-            episode_metrics(env, random_policy(env.action_size), episodes, seed))
-        if config.task == "velocity_max":
-            # The reference is deterministic: with rest-at-zero resets every
-            # episode is the same, so a few cover random resets too.
-            result["optimal"] = optimal_reference(env, min(episodes, 100), seed)
+        policies["random"] = random_policy(env.action_size)
         if config.task.startswith("ball_on_plate"):
             from envs.ball_on_plate import no_adaptations_policy
 
-            result["no_adaptations"] = _summaries(
-                episode_metrics(env, no_adaptations_policy(env), episodes, seed))
+            policies["no_adaptations"] = no_adaptations_policy(env)
+    for name, values in zip(policies, episode_metrics_of(env, list(policies.values()),
+                                                          episodes, seed)):
+        result[name] = _summaries(values)
+    if references and config.task == "velocity_max":
+        # The reference is deterministic: with rest-at-zero resets every
+        # episode is the same, so a few cover random resets too.
+        result["optimal"] = optimal_reference(env, min(episodes, 100), seed)
     trained_by, result["init_from"] = provenance(run, checkpoint)
     result["trained_by"] = str(trained_by)
     own = trained_by == run

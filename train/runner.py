@@ -314,7 +314,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     from brax.training.agents.ppo import train as ppo
 
     from train import networks as train_networks
-    from train.compat import install_device_put_replicated
+    from train.compat import install_committed_evaluator, install_device_put_replicated
 
     out = pathlib.Path(out).resolve()
     ckpt_root = out / "checkpoints"
@@ -395,6 +395,7 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
             raise _StopTraining(last["step"], last["params"])
 
     install_device_put_replicated()
+    install_committed_evaluator()
     seg_start = time.time()
     stopped_early = False
     try:
