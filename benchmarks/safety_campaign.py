@@ -70,18 +70,26 @@ def _switch_probability(freq):
     return np.minimum(0.2, 20.0 / freq)
 
 
-def draw_chunk(seed: int, robots: int, steps: int, dtype):
+def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None):
     """Limits, dt, start positions and actions of one chunk (deterministic in seed).
 
     The actions, ``(steps, robots, 7)``, are drawn here on the host (numpy).
+    ``select`` (an index array): only those robots, with the draws they have
+    in the whole chunk (every random number is still drawn, in the same
+    order; the arithmetic on them is done for the selected robots only);
+    ``info`` still describes every robot of the chunk.
     """
     rng = np.random.default_rng(seed)
     limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots)
     shape = (robots, N_JOINTS)
-    rand = rng.uniform(-1.0, 1.0, (steps, *shape))
-    switch = rng.uniform(0.0, 1.0, (steps, *shape)) < _switch_probability(freq)
+    keep = (lambda x: x) if select is None else (lambda x: x[select])
+    rand = rng.uniform(-1.0, 1.0, (steps, *shape))[:, keep(np.arange(robots))]
+    switch = (rng.uniform(0.0, 1.0, (steps, *shape))[:, keep(np.arange(robots))]
+              < keep(_switch_probability(freq)))
+    const = keep(rng.uniform(-1.0, 1.0, shape))
+    limits, dt, pos0, mode = (jax.tree_util.tree_map(keep, limits), keep(dt), keep(pos0),
+                              keep(mode))
     bang = np.cumprod(np.where(switch, -1.0, 1.0), axis=0)
-    const = np.broadcast_to(rng.uniform(-1.0, 1.0, shape), (steps, *shape))
     acts = np.where(mode == 0, rand, np.where(mode == 1, bang, const))
     return limits.astype(dtype), dt.astype(dtype), pos0.astype(dtype), acts.astype(dtype), info
 
@@ -203,9 +211,8 @@ def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select
     if device_actions:
         limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype)
         return run_chunk_device(*sel((limits, dt, pos0, gen)), steps), info
-    limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype)
-    acts = acts if select is None else acts[:, select]
-    return run_chunk(*sel((limits, dt, pos0)), jnp.asarray(acts)), info
+    limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select)
+    return run_chunk(limits, dt, pos0, jnp.asarray(acts)), info
 
 
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,

@@ -109,21 +109,43 @@ CAMPAIGN_REPLAYS = ["12:933", "0:668", "12:3175", "6:88", "2:785", "13:390", "8:
 
 
 def test_float32_campaign_replays_are_safe():
+    """Each replay's robot, with the limits, start and actions it had in its
+    chunk; all of them rolled out side by side in one batch."""
     import pathlib
     import sys
 
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
     from safety_campaign import draw_chunk, run_chunk
 
-    for spec in CAMPAIGN_REPLAYS:
-        seed, robot = (int(x) for x in spec.split(":"))
-        limits, dt, pos0, acts, _ = draw_chunk(seed, 4096, 2000, np.float32)
-        sel = lambda x, r=robot: np.asarray(x)[r:r + 1]  # noqa: E731
-        lim = jax.tree_util.tree_map(sel, limits)
-        worst, _, counts = run_chunk(lim, sel(dt), sel(pos0), jnp.asarray(acts[:, robot:robot + 1]))
-        worst = np.asarray(worst).reshape(4, -1).max(axis=1)
-        assert (worst <= 0).all(), f"{spec}: signed excess (pos, vel, acc, jerk) {worst}"
-        assert (np.asarray(counts) == 0).all(), f"{spec}: empty, non-finite, flagged {counts}"
+    specs = [tuple(int(x) for x in spec.split(":")) for spec in CAMPAIGN_REPLAYS]
+    batch = []  # (limits, dt, pos0, actions) of each replay's robot
+    for seed, robot in specs:
+        batch.append(draw_chunk(seed, 4096, 2000, np.float32, select=np.array([robot]))[:4])
+    cat = lambda *xs: np.concatenate(xs)  # noqa: E731
+    limits = jax.tree_util.tree_map(cat, *[b[0] for b in batch])
+    worst, _, counts = run_chunk(limits, cat(*[b[1] for b in batch]),
+                                 cat(*[b[2] for b in batch]),
+                                 jnp.asarray(np.concatenate([b[3] for b in batch], axis=1)))
+    worst = np.asarray(worst).max(axis=-1)  # (pos, vel, acc, jerk) x replay
+    for spec, w in zip(CAMPAIGN_REPLAYS, worst.T):
+        assert (w <= 0).all(), f"{spec}: signed excess (pos, vel, acc, jerk) {w}"
+    assert (np.asarray(counts) == 0).all(), f"empty, non-finite, flagged {counts}"
+
+
+def test_campaign_draw_of_selected_robots_is_their_part_of_the_whole_chunk():
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from safety_campaign import draw_chunk
+
+    whole = draw_chunk(3, 64, 50, np.float32)
+    robots = np.array([5, 17, 63])
+    part = draw_chunk(3, 64, 50, np.float32, select=robots)
+    for got, full in zip(jax.tree_util.tree_leaves(part[:3]), jax.tree_util.tree_leaves(whole[:3])):
+        np.testing.assert_array_equal(got, full[robots])
+    np.testing.assert_array_equal(part[3], whole[3][:, robots])
+    assert np.unique(whole[4]["mode"][robots]).size > 1  # not all of one action mode
 
 
 # A state with status OK whose range is wider than exact (session 15). Joint 1
