@@ -39,7 +39,10 @@ def _range(limits, dt, p, v, a):
         limits, dt, p, v, a))(p, v, a)
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+# float64 is slow-marked (33 s of CI): the vmap test below compares the float64
+# kernel's ranges with XLA's on the same states at 1e-12, and the gradient test
+# runs it in float64 too; only this one's status comparison is left out.
+@pytest.mark.parametrize("dtype", [np.float32, pytest.param(np.float64, marks=pytest.mark.slow)])
 def test_kernel_gives_the_same_ranges_and_status(kernel, dtype):
     limits, dt, p, v, a = _states(dtype)
     kernel("xla")
