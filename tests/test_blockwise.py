@@ -92,6 +92,7 @@ def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
     np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # 46-66 s of tracing on the 2-core CPU
 def test_second_order_derivatives_trace_with_the_kernel(kernel):
     """At second order the kernel's own derivative rule (XLA's program) is used:
     without it, differentiating the batching rule recursed without end, on the
