@@ -50,8 +50,11 @@ def _discover(runs_dir: pathlib.Path) -> list[pathlib.Path]:
 
 
 def _load(run: pathlib.Path, evaluate: bool, episodes: int) -> dict | None:
+    """The evaluation of run folder ``run`` (or the evaluation file ``run``),
+    with ``folder``: the name of the folder it was read from, which names its
+    row (results copied under another name than the run's own stay apart)."""
     if run.suffix == ".json":  # an evaluation file itself, e.g. evaluation_TAG.json
-        return json.loads(run.read_text())
+        return {**json.loads(run.read_text()), "folder": run.parent.name}
     path = run / "evaluation.json"
     if not path.is_file():
         if not evaluate:
@@ -60,7 +63,7 @@ def _load(run: pathlib.Path, evaluate: bool, episodes: int) -> dict | None:
         from train.evaluate import evaluate as run_evaluation
 
         run_evaluation(run, episodes)
-    return json.loads(path.read_text())
+    return {**json.loads(path.read_text()), "folder": run.name}
 
 
 def _variant(ev: dict) -> str | None:
@@ -114,7 +117,8 @@ def tables(evals: list[dict]) -> str:
         freq, mode = float(ev["env"]["freq"]), ev["env"].get("action_mode", "safe")
         tr = ev["trained"]
         tag = f" [{ev['tag']}]" if ev.get("tag") else ""
-        name = f"{pathlib.Path(ev['run']).name}{tag} ({tr['episodes']} episodes)"
+        folder = ev.get("folder") or pathlib.Path(ev["run"]).name
+        name = f"{folder}{tag} ({tr['episodes']} episodes)"
         variant = _variant(ev)
         if variant is None:
             paper = PAPER_TABLE1.get((freq, mode), (None, None))
