@@ -82,10 +82,10 @@ def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None):
     rng = np.random.default_rng(seed)
     limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots)
     shape = (robots, N_JOINTS)
-    keep = (lambda x: x) if select is None else (lambda x: x[select])
-    rand = rng.uniform(-1.0, 1.0, (steps, *shape))[:, keep(np.arange(robots))]
-    switch = (rng.uniform(0.0, 1.0, (steps, *shape))[:, keep(np.arange(robots))]
-              < keep(_switch_probability(freq)))
+    robot = slice(None) if select is None else select  # a slice copies nothing
+    keep = lambda x: x[robot]  # noqa: E731
+    rand = rng.uniform(-1.0, 1.0, (steps, *shape))[:, robot]
+    switch = rng.uniform(0.0, 1.0, (steps, *shape))[:, robot] < keep(_switch_probability(freq))
     const = keep(rng.uniform(-1.0, 1.0, shape))
     limits, dt, pos0, mode = (jax.tree_util.tree_map(keep, limits), keep(dt), keep(pos0),
                               keep(mode))

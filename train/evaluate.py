@@ -184,10 +184,12 @@ def episode_metrics_of(env, policies: list[Policy], episodes: int, seed: int = 0
     if chunk is None:
         chunk = MJX_CHUNK if getattr(env, "backend", None) == "mjx" else CHUNK
 
-    def act(key, obs, index):
-        if len(policies) == 1:  # no switch: the program of a single policy
+    if len(policies) == 1:  # no switch: the program of a single policy
+        def act(key, obs, index):
             return policies[0](key, obs)
-        return jax.lax.switch(index, policies, key, obs)
+    else:
+        def act(key, obs, index):
+            return jax.lax.switch(index, policies, key, obs)
 
     run = jax.jit(lambda key, n, index: _rollout(env, lambda k, o: act(k, o, index), key, n),
                   static_argnums=1)
