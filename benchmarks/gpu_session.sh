@@ -12,7 +12,8 @@
 # envs (environment throughput; bopenv: ball on plate alone), vm20 / vm240 (safe velocity maximization,
 # paper preset, trained and evaluated; vm240warm: 240 Hz from vm20's policy), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), soft240 / hard240 (the same at 240 Hz),
-# bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
+# vm:NAME:FREQ[:FROM] (a named safe velocity-max run, optionally warm-started
+# from run FROM), bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
 # bop_in_place@F / bop_on_plate@F for F in 240, 120, 2.5; sweep:NAME:FIELD=VALUE/...
 # (a 20 Hz PPO settings variant). Stages may run in parallel on one GPU
 # (benchmarks/gpu_parallel.sh does it): give
@@ -79,6 +80,20 @@ for stage in "$@"; do
       done
       train_eval vm240_warm 300 200 --task velocity_max --freq 240 --action-mode safe \
         --init-from runs/vm20_safe ;;
+    vm:*)
+      # vm:NAME:FREQ[:FROM] : safe velocity maximization in runs/NAME at FREQ Hz
+      # (TRAIN_EXTRA may change the preset, e.g. "--preset smoke"); with FROM,
+      # started from run FROM's final policy (waits for it, as vm240warm does).
+      IFS=: read -r _ name freq from <<<"$stage"
+      init=()
+      if [ -n "$from" ]; then
+        for _ in $(seq 540); do
+          ls "runs/$from"/final/*/manifest.json >/dev/null 2>&1 && break
+          sleep 1
+        done
+        init=(--init-from "runs/$from")
+      fi
+      train_eval "$name" 330 240 --task velocity_max --freq "$freq" --action-mode safe "${init[@]}" ;;
     soft|hard|soft240|hard240)
       mode=penalty_${stage%240} freq=20
       [ "$stage" != "${stage%240}" ] && freq=240
