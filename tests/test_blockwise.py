@@ -107,7 +107,9 @@ def test_second_order_derivatives_trace_with_the_kernel(kernel):
 
 
 def test_gradients_with_the_kernel_match(kernel):
-    limits, dt, p, v, a = _states(np.float64, steps=10, robots=4)
+    # 40 states spread over the module's rollout (its compile is shared).
+    limits, dt, p, v, a = _states(np.float64)
+    p, v, a = p[::18], v[::18], a[::18]
 
     def grads():
         return jax.jit(jax.grad(lambda p, v, a: sum(

@@ -224,6 +224,10 @@ def test_evaluate_writes_tables(run, tmp_path):
     assert t["ct_violation_max"] <= 1e-4  # float32 guarantee of the library
     assert t["max_pos_max"] <= 1.0 + 1e-4 and t["max_vel_max"] <= 1.0 + 1e-4
     assert result["optimal"]["avg_velocity"] > result["random"]["avg_velocity"] + 0.3
+    # The computed optimum (test_reference_is_safe_and_near_the_papers_optimum
+    # checks it from other starts too, slow-marked): paper 0.919 at 20 Hz.
+    assert 0.91 <= result["optimal"]["avg_velocity"] <= 1.0
+    assert result["optimal"]["ct_violation_max"] <= 1e-4
     assert result["convergence"] is None or result["convergence"]["trajectories"] > 0
     md = (copy / "evaluation.md").read_text()
     assert "Table I" in md and "Table II" in md
@@ -394,6 +398,9 @@ def test_warm_start_starts_from_the_other_runs_policy(run, warm, tmp_path, capsy
     assert not (tmp_path / "y").exists()
 
 
+# 63 s of CI (its own compile of the reference); test_evaluate_writes_tables
+# checks the same bounds on the reference from rest at zero.
+@pytest.mark.slow
 def test_reference_is_safe_and_near_the_papers_optimum():
     import jaxsafe as js
     from train.reference import reference_episode
