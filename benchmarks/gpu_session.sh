@@ -48,6 +48,13 @@ train_eval() {  # name train_limit_s eval_limit_s train-args... (then $TRAIN_EXT
     && timeout "$eval_limit" python3 -m train.evaluate "runs/$name" --episodes 1000
 }
 
+wait_for_final() {  # run_name limit_s: until runs/NAME has complete final parameters
+  for _ in $(seq "$2"); do
+    ls "runs/$1"/final/*/manifest.json >/dev/null 2>&1 && return
+    sleep 1
+  done
+}
+
 for stage in "$@"; do
   echo "=== $stage $(date -u +%T)" | tee -a "$OUT/log"
   case $stage in
@@ -74,10 +81,7 @@ for stage in "$@"; do
       # 240 Hz started from the 20 Hz policy of the vm20 stage (train
       # --init-from; same TRAIN_EXTRA architecture): run both in one
       # gpu_parallel.sh call. Waits for that run's complete final parameters.
-      for _ in $(seq 420); do
-        ls runs/vm20_safe/final/*/manifest.json >/dev/null 2>&1 && break
-        sleep 1
-      done
+      wait_for_final vm20_safe 420
       train_eval vm240_warm 300 200 --task velocity_max --freq 240 --action-mode safe \
         --init-from runs/vm20_safe ;;
     vm:*)
@@ -87,10 +91,7 @@ for stage in "$@"; do
       IFS=: read -r _ name freq from <<<"$stage"
       init=()
       if [ -n "$from" ]; then
-        for _ in $(seq 540); do
-          ls "runs/$from"/final/*/manifest.json >/dev/null 2>&1 && break
-          sleep 1
-        done
+        wait_for_final "$from" 540
         init=(--init-from "runs/$from")
       fi
       train_eval "$name" 330 240 --task velocity_max --freq "$freq" --action-mode safe "${init[@]}" ;;

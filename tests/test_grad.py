@@ -50,6 +50,9 @@ def test_gradients_are_finite_on_1e5_reachable_states():
     assert total >= 100_000
 
 
+ROOT_GAP = 1e-9  # of the limit's span; the defect's gaps measured 7e-6 to 5e-5
+
+
 @jax.jit
 def _non_roots(limits, dt, p, v, a):
     """Per end ``(lo, hi)``: True where the end is not a root of its residual.
@@ -58,11 +61,12 @@ def _non_roots(limits, dt, p, v, a):
     converges only by bisection and the end is the last accepted iterate,
     with the residual far below the level; the implicit-function gradient
     (ranges._upper_end_jvp) is not that iterate's derivative. A known defect:
-    0.07% of the 10 Hz states' entries below (ROOT_GAP: a converged root's
+    0.08% of the 10 Hz states' ends below (ROOT_GAP: a converged root's
     residual is within rounding of the level, tol / 2 ~ 7e-15)."""
-    flat = lambda x: jnp.broadcast_to(x, p.shape).reshape(-1)  # the solve's own layout
-    upper, lower = (jax.tree.map(flat, side) for side in ranges._sides(limits, dt, p.dtype))
-    dt_, p_, v_, a_ = flat(dt), flat(p), flat(v), flat(a)
+    upper, lower = ranges._sides(limits, dt, p.dtype)
+    # The solve's own layout, as the public range lays it out.
+    upper, lower, p_, v_, a_, dt_ = ranges._flat_operands(p.shape, upper, lower, p, v, a,
+                                                          jnp.asarray(dt, p.dtype))
 
     def gap(side, sign):
         state = (sign * p_, sign * v_, sign * a_)
@@ -71,9 +75,6 @@ def _non_roots(limits, dt, p, v, a):
         return ((case == 0) & below).reshape(p.shape)  # case 0: a root, said the solve
 
     return gap(lower, -1.0), gap(upper, 1.0)
-
-
-ROOT_GAP = 1e-9  # of the limit's span; the defect's gaps measured 7e-6 to 5e-5
 
 
 def test_gradients_match_central_differences_where_smooth():
