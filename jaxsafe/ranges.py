@@ -101,6 +101,14 @@ class Status:
 # alternate) inside [bottom, closed-form cap]. Bisection alone guarantees 2^-6 of
 # that bracket after 12; the Illinois steps converge superlinearly where the residual
 # is smooth (benchmarks/tightness.py measures what is left).
+# benchmarks/solver_convergence.py counts the ends that stop short of their
+# root (there the implicit-function gradient of _upper_end_jvp is not the
+# derivative of the returned point): 0.08% of a 10 Hz rollout's ends at 12,
+# none at 24. 24 is not used yet: tried in session 19 (loop rolled), it broke
+# tests/test_safety.py at 1000 Hz (constant actions: states flagged
+# unrecoverable) and tests/test_precision.py's float32 joint at rest on its
+# limit (upper end +2.6e-4 instead of <= 0). Converged ends use the whole
+# acceptance band; the 12-iteration shortfall had been leaving a margin.
 SOLVER_ITERATIONS = 12  # even: pairs of a bisection and an Illinois step
 
 # The iterations are unrolled, so that XLA can fuse each side's whole solve

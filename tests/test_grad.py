@@ -50,17 +50,17 @@ def test_gradients_are_finite_on_1e5_reachable_states():
     assert total >= 100_000
 
 
-ROOT_GAP = 1e-9  # of the limit's span; the defect's gaps measured 7e-6 to 5e-5
+ROOT_GAP = 1e-9  # of the limit's span; the defect's gaps measured 1e-9 to 5e-5
 
 
 @jax.jit
 def _non_roots(limits, dt, p, v, a):
     """Per end ``(lo, hi)``: True where the end is not a root of its residual.
 
-    There the residual jumps past the acceptance level, the bracketing
-    converges only by bisection and the end is the last accepted iterate,
-    with the residual far below the level; the implicit-function gradient
-    (ranges._upper_end_jvp) is not that iterate's derivative. A known defect:
+    There the bracketing stopped short of the root (12 iterations; the
+    residual is smooth but still below the level), and the implicit-function
+    gradient (ranges._upper_end_jvp), evaluated away from the root, is not
+    the returned point's derivative. A known defect:
     0.08% of the 10 Hz states' ends below (ROOT_GAP: a converged root's
     residual is within rounding of the level, tol / 2 ~ 7e-15)."""
     upper, lower = ranges._sides(limits, dt, p.dtype)
