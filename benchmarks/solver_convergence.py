@@ -3,7 +3,8 @@
 ``python benchmarks/solver_convergence.py [--iterations 12,20,24] [--freqs 1,2.5,10,240]``
 
 For each frequency, both ends of every joint state of a random iiwa rollout
-(float64, 64 robots x 60 steps, the states of ``tests/test_grad.py``) are
+(float64, 64 robots x 60 steps of uniform random actions; the shape of
+``tests/test_grad.py``'s states, not its action draw) are
 solved with ``ranges.SOLVER_ITERATIONS`` set to each count, and against 40
 iterations. Per count it reports the ends the solve calls a root (case 0)
 whose residual is still more than 1e-9 / 1e-12 of the span below the
