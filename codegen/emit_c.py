@@ -86,6 +86,7 @@ def _constants() -> str:
         f"#define JS_SOLVER_ITERATIONS {int(ranges.SOLVER_ITERATIONS)}",
         f"#define JS_BRAKE_SCALE_ITERATIONS {int(ranges.BRAKE_SCALE_ITERATIONS)}",
         f"#define JS_FEASIBILITY_TOL {float(tol)!r}",
+        f"#define JS_SEARCH_MARGIN {float(ranges.SEARCH_MARGIN)!r}",
     ])
 
 

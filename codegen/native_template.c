@@ -393,7 +393,7 @@ static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, 
     return p_peak <= s->p_lim - JS_CLEAR_MARGIN * s->p_scale;
 }
 
-/* ranges._solve: the largest accepted setpoint of one side; *infeasible set
+/* ranges._solve: the largest setpoint the search returns on one side; *infeasible set
  * when even the bottom's residual exceeds the tolerance (and the cap is not
  * accepted either). */
 static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
@@ -406,29 +406,32 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     if (js_top_is_clear(s, dt, pos, vel, acc, top)) return top; /* case 1 */
     double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
     double r_cap = js_residual(s, dt, pos, vel, acc, cap);
-    /* The acceptance level lies in [tol / 2, tol]: a cap at or below tol / 2
-     * is accepted whatever the level (case 1 if cap == top, else case 0), and
-     * then the side is not flagged, whatever the bottom's residual. */
-    if (r_cap <= 0.5 * tol) return cap;
+    /* The search target (ranges.SEARCH_MARGIN) lies in [tol / 4, 3 tol / 4]:
+     * a cap at or below tol / 4 is returned whatever the level (case 1 if
+     * cap == top, else case 0), and then the side is not flagged, whatever the
+     * bottom's residual. */
+    const double low_target = (0.5 - JS_SEARCH_MARGIN) * tol;
+    if (r_cap <= low_target) return cap;
     double r_bot = js_residual(s, dt, pos, vel, acc, bottom);
     *infeasible = r_bot > tol;
     if (*infeasible) return bottom; /* case 2 */
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
     double r_tail = js_residual(s, dt, pos, vel, acc, tail);
     /* Past tol / 2 but not flagged: accept what ties with the tail or the
-     * bottom (ranges._solve explains why). */
+     * bottom (ranges._solve explains why); search below that level. */
     double level = js_clip(js_max(r_tail, r_bot), 0.5 * tol, tol);
-    double g_bot = r_bot - level, g_cap = r_cap - level;
+    double target = level - JS_SEARCH_MARGIN * tol;
+    double g_cap = r_cap - target;
     if (g_cap <= 0) return cap;
     /* Bracketing: Illinois on odd iterations, bisection on even ones, from
      * the certificate tail where it is accepted (ranges._solve says why).
-     * Where the start is not accepted the iterations run on a dummy bracket. */
-    double g_tail = r_tail - level;
-    int from_tail = (g_tail <= 0) && (tail > bottom) && (tail < cap);
-    double x0 = from_tail ? tail : bottom, g0 = from_tail ? g_tail : g_bot;
-    int bracketed = (g0 <= 0) && (g_cap > 0);
-    double xl = x0, gl = bracketed ? g0 : -1.0;
-    double xh = cap, gh = bracketed ? g_cap : 1.0;
+     * An accepted start above the target is itself the end (cases 3, 4). */
+    int from_tail = (r_tail <= level) && (tail > bottom) && (tail < cap);
+    double x0 = from_tail ? tail : bottom;
+    double g0 = (from_tail ? r_tail : r_bot) - target;
+    if (g0 > 0) return x0;
+    double xl = x0, gl = g0;
+    double xh = cap, gh = g_cap;
     int last = 0;
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
         double x;
@@ -438,7 +441,7 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
             x = 0.5 * (xl + xh);
         }
         x = js_clip(x, xl, xh);
-        double gx = js_residual(s, dt, pos, vel, acc, x) - level;
+        double gx = js_residual(s, dt, pos, vel, acc, x) - target;
         if (gx <= 0) {
             if (last == 1) gh = gh / 2.0;
             xl = x;

@@ -98,28 +98,27 @@ class Status:
 
 
 # Bracketing iterations of the root finder (bisection and Illinois steps
-# alternate) inside [bottom, closed-form cap]. Bisection alone guarantees 2^-6 of
-# that bracket after 12; the Illinois steps converge superlinearly where the residual
-# is smooth (benchmarks/tightness.py measures what is left).
-# benchmarks/solver_convergence.py counts the ends that stop short of their
-# root (there the implicit-function gradient of _upper_end_jvp is not the
-# derivative of the returned point): 0.08% of a 10 Hz rollout's ends at 12,
-# none at 24. 24 is not used yet: tried in session 19 (loop rolled), it broke
-# tests/test_safety.py at 1000 Hz (constant actions: states flagged
-# unrecoverable) and tests/test_precision.py's float32 joint at rest on its
-# limit (upper end +2.6e-4 instead of <= 0). Converged ends use the whole
-# acceptance band; the 12-iteration shortfall had been leaving a margin.
-SOLVER_ITERATIONS = 12  # even: pairs of a bisection and an Illinois step
+# alternate) inside [bottom, closed-form cap]. Bisection alone guarantees 2^-12
+# of that bracket after 24; the Illinois steps converge superlinearly where
+# the residual is smooth. 24, not fewer, so that every end the solve calls a
+# root is one, and the implicit-function gradient of _upper_end_jvp is the
+# derivative of the returned point: at 12 (before session 20) 0.08 to 0.5% of
+# the ends of 1 to 10 Hz rollouts stopped 1e-9 to 5e-5 of the span short of
+# the root, the residual there smooth but still below the target;
+# at 24 none did (tests/test_grad.py; benchmarks/solver_convergence.py counts
+# them per iteration count). Converged ends need SEARCH_MARGIN (see there).
+SOLVER_ITERATIONS = 24  # even: pairs of a bisection and an Illinois step
 
-# The iterations are unrolled, so that XLA can fuse each side's whole solve
-# (closed-form cap, residuals, bracketing) into one elementwise kernel with no
-# intermediate arrays; a loop would store its carry to memory every iteration.
-# Fusion needs one more thing: the ends and flags of both sides leave as one
-# stacked array behind an optimization barrier (see
-# :func:`safe_acceleration_range_with_status`). With several separate outputs
+# The iterations run as a loop (lax.fori_loop), not unrolled. Unrolled, 24
+# iterations took twice the compile time of the loop and ran at 0.39x its
+# float32 throughput (session 19, 2-core AMD EPYC); the loop at 24 ran as
+# fast as the unrolled 12 had (benchmarks/throughput.py measures the
+# committed setting). The ends and flags of both sides leave as one stacked
+# array behind an optimization barrier (see
+# :func:`safe_acceleration_range_with_status`): with several separate outputs
 # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
-# for each output, 3x the work (benchmarks/throughput.py measures the result).
-SOLVER_UNROLL = True
+# for each output, 3x the work.
+SOLVER_UNROLL = False
 
 # Where each side's solve runs: "xla" (the elementwise program above, fused by
 # XLA), "pallas" (the same program as one Pallas kernel per block of joints,
@@ -159,6 +158,23 @@ FEASIBILITY_TOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
 # rounding (1e-14 of the span) needs no margin.
 LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
                 np.dtype(np.float64): 0.0}
+
+# The search aims below the acceptance level, by this fraction of
+# FEASIBILITY_TOL: an end it returns (top, cap or root) has a residual of at
+# most level - SEARCH_MARGIN * tol, tol / 4 at the lowest level, not the
+# level itself. One step later that end's certificate tail is re-evaluated
+# from the rounded state (the residual's own rounding is a few ulps of the
+# span, about 1e-15 in float64 against tol / 4 = 3.6e-15), so it stays below
+# the lowest level and the level does not creep up. Where the accepted start
+# (certificate tail or bottom) is itself above the target, as in the float32
+# margin band, the start is the end. Aimed at the level itself, the converged
+# search of session 19 (24 iterations) broke two things: constant-action
+# rollouts at 1 kHz reached flagged states, and a float32 joint at rest on
+# its true limit (2 tol past the tightened one, where the level is the
+# bottom's residual) took a sliver of positive setpoints whose residual
+# rounds to that level (upper end +2.6e-4 rad/s^2). Cost: tol / 4 of the span
+# in residual, far below any width the tests resolve.
+SEARCH_MARGIN = 0.25
 
 
 class _Side(NamedTuple):
@@ -475,6 +491,12 @@ def _accepted_upper_bound(side: _Side, dt, pos, vel, acc, tol):
     return jnp.minimum(x_vel, x_pos)
 
 
+def _clipped_tail(side: _Side, dt, pos, vel, acc):
+    """:func:`_certificate_tail` inside the jerk/acceleration bounds."""
+    bottom, top = _bounds(side, acc)
+    return jnp.clip(_certificate_tail(side, dt, pos, vel, acc), bottom, top)
+
+
 def _search_bounds(side: _Side, dt, pos, vel, acc):
     """``(bottom, top, cap)``: the jerk/acceleration bounds and, inside them,
     the closed-form bound above which nothing is accepted (so the search
@@ -486,7 +508,9 @@ def _search_bounds(side: _Side, dt, pos, vel, acc):
 
 
 def _solve(side: _Side, dt, pos, vel, acc):
-    """Largest accepted setpoint: ``(x, infeasible, case)``; case 0 root, 1 top, 2 bottom.
+    """Largest setpoint the search returns: ``(x, infeasible, case)``; case 0 a
+    root (or a cap) at the search target, 1 the top, 2 the bottom (flagged),
+    3 / 4 the certificate tail / the bottom, accepted but above the target.
 
     Operands are 1-D arrays of one length (see :func:`_flat_operands`); where
     the solve runs is :data:`SOLVER_KERNEL`.
@@ -585,7 +609,7 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # never exceeds tol, and grows only by that rounding, never by a choice of
     # setpoint.
     r_bot = r(bottom)
-    tail = jnp.clip(_certificate_tail(side, dt, pos, vel, acc), bottom, top)
+    tail = _clipped_tail(side, dt, pos, vel, acc)
     r_tail = r(tail)
     # A state already past tol / 2 (inside the float32 margin band, e.g. at
     # rest between the tightened and the true limit, or rounded into it) but
@@ -597,37 +621,47 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # tests/test_safety.py). The level still grows only by rounding.
     level = jnp.clip(jnp.maximum(r_tail, r_bot), 0.5 * tol, flag_tol)
 
-    def g(x):  # accepted where g <= 0
-        return r(x) - level
+    # The search aims SEARCH_MARGIN below the level (see there): every end
+    # it returns itself (top, cap or root) has a residual <= target.
+    target = level - SEARCH_MARGIN * tol
+
+    def g(x):  # returned by the search where g <= 0
+        return r(x) - target
 
     r_cap = r(cap)
-    g_bot, g_cap = r_bot - level, r_cap - level
+    g_cap = r_cap - target
 
     # The bracket starts at the certificate tail where it is accepted (as it
     # is by construction): the accepted setpoints can be a sliver far from the
     # bottom (float32 campaign: 0.006 wide, 25 from the bottom), which 12
     # iterations from the bottom missed, leaving the range empty.
-    g_tail = r_tail - level
-    from_tail = (g_tail <= 0) & (tail > bottom) & (tail < cap)
+    from_tail = (r_tail <= level) & (tail > bottom) & (tail < cap)
     x0 = jnp.where(from_tail, tail, bottom)
-    g0 = jnp.where(from_tail, g_tail, g_bot)
-    # Where the ends decide (cap accepted, or the start not), the iterations
-    # run on a dummy bracket; they can only move xl to accepted points.
+    g0 = jnp.where(from_tail, r_tail, r_bot) - target
+    # Where the ends decide (cap below the target, or the start not), the
+    # iterations run on a dummy bracket; they can only move xl to points below it.
     bracketed = (g0 <= 0) & (g_cap > 0)
     gl0 = jnp.where(bracketed, g0, -1.0)
     gh0 = jnp.where(bracketed, g_cap, 1.0)
     xl = _bracket(g, x0, gl0, cap, gh0, SOLVER_ITERATIONS, unroll)
-    # Case 1: the jerk/acceleration top itself is accepted; an accepted cap
-    # below the top is a root of the residual (case 0, implicit gradient).
-    # Flag only beyond tol past the untightened limits (LIMIT_MARGIN), and only
-    # where nothing was accepted: a cap accepted at the lowest level (tol / 2)
-    # is kept whatever the bottom's residual. (The residual rises with x, so
-    # that is the same rule wherever it is monotone; the C path relies on it to
-    # return a clearly safe top before evaluating the bottom.)
-    infeasible = (r_bot > flag_tol) & (r_cap > 0.5 * tol)
+    # Case 1: the jerk/acceleration top itself is below the target; a cap
+    # below the top that is, is a root of the residual (case 0, implicit
+    # gradient). Flag only beyond tol past the untightened limits
+    # (LIMIT_MARGIN), and only where nothing was accepted: a cap below the
+    # lowest target is kept whatever the bottom's residual. (The residual
+    # rises with x, so that is the same rule wherever it is monotone; the C
+    # path relies on it to return a clearly safe top before evaluating the
+    # bottom.) Where the start is accepted (its residual <= level, as the
+    # bottom's always is unless flagged) but above the target, the start
+    # itself is the end: case 3 (the tail) or 4 (the bottom), which only
+    # states inside the float32 margin band reach.
+    infeasible = (r_bot > flag_tol) & (r_cap > (0.5 - SEARCH_MARGIN) * tol)
     cap_ok = g_cap <= 0
-    case = jnp.where(infeasible, 2, jnp.where(cap_ok & (cap >= top), 1, 0)).astype(jnp.int32)
-    x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, jnp.where(cap_ok, cap, xl)))
+    case = jnp.where(cap_ok, jnp.where(cap >= top, 1, 0),
+                     jnp.where(g0 <= 0, 0, jnp.where(from_tail, 3, 4)))
+    case = jnp.where(infeasible, 2, case).astype(jnp.int32)
+    x = jnp.where(cap_ok, cap, jnp.where(g0 <= 0, xl, x0))
+    x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, x))
     return x, infeasible, case
 
 
@@ -642,12 +676,14 @@ def _upper_end_jvp(primals, tangents):
     side, dt, pos, vel, acc = primals
     x, infeasible, case = _solve(side, dt, pos, vel, acc)
     _, (t_bot, t_top) = jax.jvp(lambda s, a: _bounds(s, a), (side, acc), (tangents[0], tangents[4]))
+    _, t_tail = jax.jvp(_clipped_tail, primals, tangents)
     # Implicit function theorem at the root: dg = g_x dx + g_args d(args) = 0.
     _, g_args = jax.jvp(lambda *args: _residual(*args, x), primals, tangents)
     _, g_x = jax.jvp(lambda y: _residual(side, dt, pos, vel, acc, y), (x,), (jnp.ones_like(x),))
     slope_ok = g_x > 0
     t_root = jnp.where(slope_ok, -g_args / jnp.where(slope_ok, g_x, 1.0), 0.0)
-    t_x = jnp.where(case == 1, t_top, jnp.where(case == 2, t_bot, t_root))
+    t_x = jnp.where(case == 1, t_top, jnp.where(case == 3, t_tail, t_root))
+    t_x = jnp.where((case == 2) | (case == 4), t_bot, t_x)
     return (x, infeasible.astype(x.dtype)), (t_x, jnp.zeros_like(x))
 
 

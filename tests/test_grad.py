@@ -50,19 +50,18 @@ def test_gradients_are_finite_on_1e5_reachable_states():
     assert total >= 100_000
 
 
-ROOT_GAP = 1e-9  # of the limit's span; the defect's gaps measured 1e-9 to 5e-5
+# Of the limit's span. A converged root's residual is within rounding of the
+# search target (tol / 4 ~ 3.6e-15 in float64, ranges.SEARCH_MARGIN); with 12
+# bracketing iterations (before session 20) ends stopped 1e-9 to 5e-5 short.
+ROOT_GAP = 1e-9
 
 
 @jax.jit
 def _non_roots(limits, dt, p, v, a):
-    """Per end ``(lo, hi)``: True where the end is not a root of its residual.
-
-    There the bracketing stopped short of the root (12 iterations; the
-    residual is smooth but still below the level), and the implicit-function
-    gradient (ranges._upper_end_jvp), evaluated away from the root, is not
-    the returned point's derivative. A known defect:
-    0.08% of the 10 Hz states' ends below (ROOT_GAP: a converged root's
-    residual is within rounding of the level, tol / 2 ~ 7e-15)."""
+    """Per end ``(lo, hi)``: True where the solve calls the end a root (case 0)
+    but its residual is more than ROOT_GAP below the target. There the
+    implicit-function gradient (ranges._upper_end_jvp), evaluated away from
+    the root, would not be the returned point's derivative."""
     upper, lower = ranges._sides(limits, dt, p.dtype)
     # The solve's own layout, as the public range lays it out.
     upper, lower, p_, v_, a_, dt_ = ranges._flat_operands(p.shape, upper, lower, p, v, a,
@@ -77,17 +76,24 @@ def _non_roots(limits, dt, p, v, a):
     return gap(lower, -1.0), gap(upper, 1.0)
 
 
+def test_every_end_called_a_root_is_one():
+    """At 1 to 240 Hz (the long steps are where the bracket is widest), every
+    end returned as a root of its residual is one (ranges.SOLVER_ITERATIONS;
+    benchmarks/solver_convergence.py counts the same on more states)."""
+    for freq in (1.0, 2.5, 10.0, 240.0):
+        limits, dt, p, v, a = _reachable_states(freq, **STATES, seed=int(10 * freq) + 1)
+        short = [int(np.asarray(m).sum()) for m in _non_roots(limits, dt, p, v, a)]
+        assert short == [0, 0], f"{freq} Hz: ends short of their root (lo, hi): {short}"
+
+
 def test_gradients_match_central_differences_where_smooth():
-    """Where both ends are smooth within h of the state and are roots of their
-    residuals, the gradients equal central differences. Smooth: the central
-    differences at h and h / 2 agree, and so do the one-sided ones at h (the
-    second rejects states sitting exactly on a kink, where every central
-    difference averages the two slopes alike). The ends that are not roots
-    (:func:`_non_roots`) are the only mismatches allowed, and stay rare."""
+    """Where both ends are smooth within h of the state, the gradients equal
+    central differences. Smooth: the central differences at h and h / 2
+    agree, and so do the one-sided ones at h (the second rejects states
+    sitting exactly on a kink, where every central difference averages the
+    two slopes alike)."""
     limits, dt, p, v, a = _reachable_states(10.0, **STATES, seed=3)
     g_lo, g_hi = _grads(limits, dt, p, v, a)
-    non_root = [np.asarray(m) for m in _non_roots(limits, dt, p, v, a)]
-    assert 0 < sum(m.sum() for m in non_root) <= 1e-3 * 2 * p.size
 
     range_jit = jax.jit(js.safe_acceleration_range)
 
@@ -108,7 +114,6 @@ def test_gradients_match_central_differences_where_smooth():
             backward = (at[end] - shifted[-h][end]) / h
             smooth = ((np.abs(d1 - d2) <= 1e-5 * (1 + np.abs(d1)))
                       & (np.abs(forward - backward) <= 1e-4 * (1 + np.abs(d1))))
-            rated = smooth & ~non_root[end]
-            np.testing.assert_allclose(np.asarray(g)[rated], d1[rated], rtol=1e-4, atol=1e-4)
-            checked += int(rated.sum())
+            np.testing.assert_allclose(np.asarray(g)[smooth], d1[smooth], rtol=1e-4, atol=1e-4)
+            checked += int(smooth.sum())
     assert checked > 0.8 * 6 * p.size
