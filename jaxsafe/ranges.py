@@ -109,16 +109,18 @@ class Status:
 # them per iteration count). Converged ends need SEARCH_MARGIN (see there).
 SOLVER_ITERATIONS = 24  # even: pairs of a bisection and an Illinois step
 
-# The iterations run as a loop (lax.fori_loop), not unrolled. Unrolled, 24
-# iterations took twice the compile time of the loop and ran at 0.39x its
-# float32 throughput (session 19, 2-core AMD EPYC); the loop at 24 ran as
-# fast as the unrolled 12 had (benchmarks/throughput.py measures the
-# committed setting). The ends and flags of both sides leave as one stacked
-# array behind an optimization barrier (see
-# :func:`safe_acceleration_range_with_status`): with several separate outputs
+# The iterations are unrolled, so that XLA can fuse each side's whole solve
+# (closed-form cap, residuals, bracketing) into one elementwise kernel with no
+# intermediate arrays. As a loop (lax.fori_loop) the 24 iterations ran at
+# 0.18x the unrolled 12's float32 throughput; unrolled, at 0.70x, compiling
+# in 31 s against 17 s (benchmarks/solver_variants.py, session 20, 2-core
+# Intel Xeon, 4096 x 7 at 4 Hz; results/solver_variants_cpu.md).
+# Fusion needs one more thing: the ends and flags of both sides leave as one
+# stacked array behind an optimization barrier (see
+# :func:`safe_acceleration_range_with_status`). With several separate outputs
 # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
-# for each output, 3x the work.
-SOLVER_UNROLL = False
+# for each output, 3x the work (benchmarks/throughput.py measures the result).
+SOLVER_UNROLL = True
 
 # Where each side's solve runs: "xla" (the elementwise program above, fused by
 # XLA), "pallas" (the same program as one Pallas kernel per block of joints,
