@@ -1,12 +1,14 @@
 """Latency per joint and decision step: the C path, its Python binding, klimits, Ruckig.
 
-``python benchmarks/latency.py [--calls 1000000] [--freq 4] [--tag cpu]``
+``python benchmarks/latency.py [--calls 1000000] [--freq 4] [--tag cpu] [--c-baseline REV,...]``
 
 Same run, same machine, one core, each call timed alone:
 
 * (a) the pure C loop: ``benchmarks/native/latency_bench.c`` (compiled here with
   ``cc -O2`` and ``-O3``, ``-ffp-contract=off``) calls ``jaxsafe_range_n`` for
   the 7 iiwa joints, timing each call with ``clock_gettime``;
+* (a') with ``--c-baseline``: the same C loop built from the generated C path
+  as committed at other git revisions (an earlier solver), same states;
 * (b) the Python binding, 7 joints per call: ``jaxsafe.native.prepare(...)``
   once, then ``Prepared.range_with_status(pos, vel, acc)`` on 1-D float64
   arrays (outputs allocated per call), timed with ``perf_counter_ns``;
@@ -60,11 +62,13 @@ def _stats(ns: np.ndarray) -> dict:
             "worst_us": float(us.max()), "mean_us": float(us.mean()), "calls": int(us.size)}
 
 
-def time_c(states, freq: float, calls: int, opt: str, workdir: pathlib.Path) -> dict:
-    """(a) per-call nanoseconds of the C benchmark program."""
+def time_c(states, freq: float, calls: int, opt: str, workdir: pathlib.Path,
+           src: pathlib.Path | None = None) -> dict:
+    """(a) per-call nanoseconds of the C benchmark program, built from ``src``
+    (``jaxsafe.c`` beside its ``jaxsafe.h``; default: the package's)."""
     cc = shutil.which("cc") or shutil.which("gcc")
-    exe = workdir / f"latency_bench{opt}"
-    src = pathlib.Path(native.source_path())
+    exe = workdir / f"latency_bench{opt}{'_' + src.parent.name if src else ''}"
+    src = src or pathlib.Path(native.source_path())
     subprocess.run([cc, opt, "-std=c99", "-ffp-contract=off", f"-I{src.parent}",
                     str(HERE / "native" / "latency_bench.c"), str(src), "-lm", "-o", str(exe)],
                    check=True)
@@ -189,6 +193,17 @@ def time_ruckig(freq: float, calls: int, n_states: int, seed: int = 0) -> dict:
     return out
 
 
+def source_at(rev: str, workdir: pathlib.Path) -> pathlib.Path:
+    """The generated C path (source and header) as committed at git ``rev``."""
+    out = workdir / f"rev_{rev}"
+    out.mkdir()
+    for name in ("jaxsafe.c", "jaxsafe.h"):
+        text = subprocess.run(["git", "show", f"{rev}:jaxsafe/native/{name}"], cwd=HERE,
+                              check=True, capture_output=True, text=True).stdout
+        (out / name).write_text(text)
+    return out / "jaxsafe.c"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -198,6 +213,9 @@ def main(argv=None) -> int:
                         help="calls of the module-level JointLimits variant")
     parser.add_argument("--skip-peers", action="store_true")
     parser.add_argument("--tag", default="cpu")
+    parser.add_argument("--c-baseline", metavar="REV[,REV...]",
+                        help="also time the pure C loop (-O3) of the C path committed at "
+                             "these git revisions, in the same run")
     args = parser.parse_args(argv)
     info = machine()
     info["loadavg_start"] = os.getloadavg()
@@ -208,6 +226,10 @@ def main(argv=None) -> int:
         for opt in ("-O2", "-O3"):
             rows[f"C {opt} (jaxsafe_range_n, 7 joints)"] = time_c(
                 states, args.freq, args.calls, opt, pathlib.Path(tmp))
+        for rev in args.c_baseline.split(",") if args.c_baseline else ():
+            src = source_at(rev, pathlib.Path(tmp))
+            rows[f"C -O3 as of {rev} (7 joints)"] = time_c(
+                states, args.freq, args.calls, "-O3", pathlib.Path(tmp), src)
     rows["Python Prepared.range_with_status (7 joints)"] = time_python(
         states, args.freq, args.calls)
     rows["Python Prepared.range_into, kept outputs (7 joints)"] = time_python_into(

@@ -393,6 +393,13 @@ static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, 
     return p_peak <= s->p_lim - JS_CLEAR_MARGIN * s->p_scale;
 }
 
+/* The bracketing loop stops once the bracket is this narrow relative to its
+ * accepted end: a tenth of the 1e-12 relative agreement with the JAX path
+ * that tests/test_native.py checks. Its effect on time is measured by
+ * benchmarks/latency.py --c-baseline (against a revision without it). No JAX
+ * counterpart: the JAX path runs a fixed count. */
+#define JS_EXIT_RTOL 1e-13
+
 /* ranges._solve: the largest setpoint the search returns on one side; *infeasible set
  * when even the bottom's residual exceeds the tolerance (and the cap is not
  * accepted either). */
@@ -453,6 +460,9 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
             gh = gx;
             last = -1;
         }
+        /* Every later iteration stays inside [xl, xh], so from here the end
+         * the JAX path reaches (it runs them all) is within JS_EXIT_RTOL of xl. */
+        if (xh - xl <= JS_EXIT_RTOL * fabs(xl)) break;
     }
     return xl;
 }
