@@ -8,11 +8,13 @@ For each frequency, both ends of every joint state of a random iiwa rollout
 solved with ``ranges.SOLVER_ITERATIONS`` set to each count, and against 40
 iterations. Per count it reports the ends the solve calls a root (case 0)
 whose residual is still more than 1e-9 / 1e-12 of the span below the
-acceptance level (there the implicit-function gradient is not the
-derivative of the returned point), and the largest shortfall of the end
-against 40 iterations (rad/s^2, the tightness lost). The bracketing loop is
-rolled here (``SOLVER_UNROLL = False``) so that each count compiles in
-seconds; the values do not depend on it. Prints a table and writes
+search target (there the implicit-function gradient is not the derivative
+of the returned point; the target is ranges.SEARCH_MARGIN below the
+acceptance level since session 20, and the committed table predates it),
+and the largest shortfall of the end against 40 iterations (rad/s^2, the
+tightness lost). The bracketing loop is rolled here (``SOLVER_UNROLL =
+False``) so that each count compiles in seconds; the values do not depend
+on it. Prints a table and writes
 ``benchmarks/results/solver_convergence_<tag>.md``.
 """
 
@@ -33,7 +35,8 @@ from jaxsafe import ranges  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 REFERENCE_ITERATIONS = 40
-GAPS = (1e-9, 1e-12)  # of the span: a converged root is within rounding (~7e-15)
+GAPS = (1e-9, 1e-12)  # of the span: a converged root is within rounding of its
+# target (tol / 4 ~ 3.6e-15 since session 20; tol / 2 before)
 
 
 def rollout_states(freq: float, steps: int = 60, batch: int = 64, seed: int = 3):
