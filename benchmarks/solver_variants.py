@@ -3,9 +3,13 @@
 ``python benchmarks/solver_variants.py [--variants 12:1,24:1,24:0] [--rounds 5] [--tag cpu]``
 
 A variant ``N:U`` sets ``ranges.SOLVER_ITERATIONS = N`` and
-``ranges.SOLVER_UNROLL = bool(U)``. Each variant runs in its own fresh
-process: the public range is jitted inside the library, so one process would
-reuse the program traced for the first variant. In each, the jitted range on
+``ranges.SOLVER_UNROLL`` from ``U``: 0 a rolled loop, 1 fully unrolled, and
+k >= 2 a loop whose body is k iteration pairs (partial unrolling). The
+process column is each variant's whole process, reachable-state rollout
+(the solve compiled inside a ``lax.scan``, as in training) included. Each
+variant runs in its own fresh process: the public range is jitted inside
+the library, so one process would reuse the program traced for the first
+variant. In each, the jitted range on
 4096 x 7 reachable 4 Hz iiwa states (``throughput.reachable_states``) is
 compiled in float32 and float64 and then timed ``--rounds`` times (each at
 least ``throughput.MIN_SECONDS``); the best round is reported, since this
@@ -57,6 +61,18 @@ def measure(iterations: int, unroll: bool, rounds: int) -> dict:
     return out
 
 
+def _unroll(u: int):
+    """``U`` of a variant: 0 a rolled loop, 1 fully unrolled, k >= 2 a loop
+    whose body is k iteration pairs (``lax.fori_loop(unroll=k)``)."""
+    return {0: False, 1: True}.get(u, u)
+
+
+def _unroll_name(unroll) -> str:
+    if unroll is True or unroll is False:
+        return "yes" if unroll else "no"
+    return f"{unroll} pairs per trip"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -67,15 +83,17 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.one:
         n, u = args.one.split(":")
-        print(json.dumps(measure(int(n), bool(int(u)), args.rounds)))
+        print(json.dumps(measure(int(n), _unroll(int(u)), args.rounds)))
         return 0
     rows = []
     for variant in args.variants.split(","):
+        start = time.perf_counter()
         proc = subprocess.run([sys.executable, __file__, "--one", variant,
                                "--rounds", str(args.rounds)],
                               capture_output=True, text=True, check=True)
         rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
         r = rows[-1]
+        r["process_s"] = time.perf_counter() - start
         print(f"{variant}: float32 {r['rate_float32']:.3e}/s, float64 {r['rate_float64']:.3e}/s",
               flush=True)
     base = rows[0]
@@ -84,14 +102,15 @@ def main(argv=None) -> int:
              f"Best of {args.rounds} rounds per variant, each variant in a fresh process; "
              f"ratios against the first row.", "",
              "| iterations | unrolled | float32 joint evals/s | ratio | float64 joint evals/s "
-             "| ratio | compile s (f32 / f64) |",
-             "|---|---|---|---|---|---|---|"]
+             "| ratio | compile s (f32 / f64) | process s |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
-            f"| {r['iterations']} | {'yes' if r['unroll'] else 'no'} "
+            f"| {r['iterations']} | {_unroll_name(r['unroll'])} "
             f"| {r['rate_float32']:.3e} | {r['rate_float32'] / base['rate_float32']:.2f} "
             f"| {r['rate_float64']:.3e} | {r['rate_float64'] / base['rate_float64']:.2f} "
-            f"| {r['compile_s_float32']:.1f} / {r['compile_s_float64']:.1f} |")
+            f"| {r['compile_s_float32']:.1f} / {r['compile_s_float64']:.1f} "
+            f"| {r['process_s']:.0f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(exist_ok=True)

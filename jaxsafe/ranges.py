@@ -114,7 +114,13 @@ SOLVER_ITERATIONS = 24  # even: pairs of a bisection and an Illinois step
 # intermediate arrays. As a loop (lax.fori_loop) the 24 iterations ran at
 # 0.18x the unrolled 12's float32 throughput; unrolled, at 0.70x, compiling
 # in 31 s against 17 s (benchmarks/solver_variants.py, session 20, 2-core
-# Intel Xeon, 4096 x 7 at 4 Hz; results/solver_variants_cpu.md).
+# Intel Xeon, 4096 x 7 at 4 Hz; results/solver_variants_cpu.md). Partly
+# unrolled loops (2, 3 or 6 iteration pairs per trip) are no better than the
+# rolled one: 0.22 to 0.31x in float32, though they compile in 10 to 21 s
+# against 22 s (session 21, results/solver_variants_cpu_partial.md). The
+# price of full unrolling is compile time inside a lax.scan: a process that
+# rolls out the states and compiles the range took 115 s unrolled against
+# 37 s rolled, and that is most of the test suite's time.
 # Fusion needs one more thing: the ends and flags of both sides leave as one
 # stacked array behind an optimization barrier (see
 # :func:`safe_acceleration_range_with_status`). With several separate outputs
