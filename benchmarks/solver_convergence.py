@@ -10,7 +10,7 @@ iterations. Per count it reports the ends the solve calls a root (case 0)
 whose residual is still more than 1e-9 / 1e-12 of the span below the
 search target (there the implicit-function gradient is not the derivative
 of the returned point; the target is ranges.SEARCH_MARGIN below the
-acceptance level since session 20, and the committed table predates it),
+acceptance level since session 20),
 and the largest shortfall of the end against 40 iterations (rad/s^2, the
 tightness lost). The bracketing loop is rolled here (``SOLVER_UNROLL =
 False``) so that each count compiles in seconds; the values do not depend
@@ -44,7 +44,14 @@ def rollout_states(freq: float, steps: int = 60, batch: int = 64, seed: int = 3)
     limits = js.JointLimits.iiwa7(dt)
     z = jnp.zeros((batch, 7))
     acts = jax.random.uniform(jax.random.PRNGKey(seed), (steps, batch, 7), minval=-1, maxval=1)
-    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(acts)
+    # Rolled out with the loop rolled: unrolled, the solve inside a scan took
+    # many minutes to compile here (session 21; solver_variants_cpu_partial.md).
+    saved = ranges.SOLVER_UNROLL
+    ranges.SOLVER_UNROLL = False
+    try:
+        tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(acts)
+    finally:
+        ranges.SOLVER_UNROLL = saved
     flat = lambda x: x[:-1].reshape(-1, 7)
     return limits, dt, flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
