@@ -21,6 +21,7 @@ on it. Prints a table and writes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import pathlib
 import platform
 
@@ -39,6 +40,20 @@ GAPS = (1e-9, 1e-12)  # of the span: a converged root is within rounding of its
 # target (tol / 4 ~ 3.6e-15 since session 20; tol / 2 before)
 
 
+@contextlib.contextmanager
+def _solver(**settings):
+    """Set ``ranges.SOLVER_<NAME>`` for each ``name=value``, restored on exit."""
+    names = [f"SOLVER_{k.upper()}" for k in settings]
+    saved = [getattr(ranges, n) for n in names]
+    for n, value in zip(names, settings.values()):
+        setattr(ranges, n, value)
+    try:
+        yield
+    finally:
+        for n, value in zip(names, saved):
+            setattr(ranges, n, value)
+
+
 def rollout_states(freq: float, steps: int = 60, batch: int = 64, seed: int = 3):
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt)
@@ -46,12 +61,8 @@ def rollout_states(freq: float, steps: int = 60, batch: int = 64, seed: int = 3)
     acts = jax.random.uniform(jax.random.PRNGKey(seed), (steps, batch, 7), minval=-1, maxval=1)
     # Rolled out with the loop rolled: unrolled, the solve inside a scan took
     # many minutes to compile here (session 21; solver_variants_cpu_partial.md).
-    saved = ranges.SOLVER_UNROLL
-    ranges.SOLVER_UNROLL = False
-    try:
+    with _solver(unroll=False):
         tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(acts)
-    finally:
-        ranges.SOLVER_UNROLL = saved
     flat = lambda x: x[:-1].reshape(-1, 7)
     return limits, dt, flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
@@ -70,12 +81,9 @@ def _ends(limits, dt, p, v, a):
 
 
 def solve_with(iterations: int, states):
-    saved = ranges.SOLVER_ITERATIONS, ranges.SOLVER_UNROLL, ranges.SOLVER_KERNEL
-    ranges.SOLVER_ITERATIONS, ranges.SOLVER_UNROLL, ranges.SOLVER_KERNEL = iterations, False, "xla"
-    try:  # a fresh function: jit would reuse a program traced at another count
+    with _solver(iterations=iterations, unroll=False, kernel="xla"):
+        # a fresh function: jit would reuse a program traced at another count
         return [np.asarray(e) for e in jax.jit(lambda *s: _ends(*s))(*states)]
-    finally:
-        ranges.SOLVER_ITERATIONS, ranges.SOLVER_UNROLL, ranges.SOLVER_KERNEL = saved
 
 
 def main(argv=None) -> int:

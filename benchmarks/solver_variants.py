@@ -32,7 +32,7 @@ RESULTS = HERE / "results"
 BATCH, FREQ = 4096, 4.0
 
 
-def measure(iterations: int, unroll: bool, rounds: int) -> dict:
+def measure(iterations: int, unroll: bool | int, rounds: int) -> dict:
     """One variant, in this process: compile seconds and best joint evals/s per dtype."""
     sys.path.insert(0, str(HERE))
     import throughput as tp  # noqa: I001  (first: sets the CPU flag and float64 before jax runs)

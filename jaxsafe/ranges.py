@@ -120,7 +120,7 @@ SOLVER_ITERATIONS = 24  # even: pairs of a bisection and an Illinois step
 # against 22 s (session 21, results/solver_variants_cpu_partial.md). The
 # price of full unrolling is compile time inside a lax.scan: a process that
 # rolls out the states and compiles the range took 115 s unrolled against
-# 37 s rolled, and that is most of the test suite's time.
+# 37 s rolled; the test suite compiles the solve inside many such scans.
 # Fusion needs one more thing: the ends and flags of both sides leave as one
 # stacked array behind an optimization barrier (see
 # :func:`safe_acceleration_range_with_status`). With several separate outputs
