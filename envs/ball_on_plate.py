@@ -113,7 +113,8 @@ def default_config() -> dict[str, Any]:
     """Config fields and defaults (see the module docstring for their meaning).
 
     ``freq`` (Hz), ``episode_seconds`` (s), ``action_mode``, ``jerk_factor``,
-    ``soft_threshold``, ``physics_dt`` (s) as in :mod:`envs.velocity_max`;
+    ``soft_threshold``, ``physics_dt`` (s), ``solver_unroll`` as in
+    :mod:`envs.velocity_max`;
     ``variant`` in ``VARIANTS``; ``backend`` only ``"mjx"``;
     ``reference_amplitude`` (rad), ``reference_freq`` (Hz, ``(lo, hi)``),
     ``tracking_tolerance`` (rad), ``in_place_tolerance`` (m),
@@ -129,6 +130,7 @@ def default_config() -> dict[str, Any]:
         "backend": "mjx",
         "soft_threshold": 0.5,
         "physics_dt": 1.0 / 240.0,
+        "solver_unroll": False,
         "reference_amplitude": 0.1,
         "reference_freq": (0.1, 0.4),
         "tracking_tolerance": 0.25,
@@ -181,6 +183,7 @@ class BallOnPlate(Env):
         self._backend = cfgmod.check_choice(cfg, "backend", ("mjx",))
         self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
+        self.solver_unroll = cfgmod.check_bool(cfg, "solver_unroll")
         self.reference_amplitude = cfgmod.check_positive(cfg, "reference_amplitude")
         fr = cfg["reference_freq"]
         if (not isinstance(fr, (tuple, list)) or len(fr) != 2
@@ -236,7 +239,8 @@ class BallOnPlate(Env):
         qpos = qpos.at[self._ball_q + 3:self._ball_q + 7].set(
             jnp.asarray([1, 0, 0, 0], data.qpos.dtype))
         data = self.sim.forward(data.replace(qpos=qpos))
-        lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode)
+        lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode,
+                                      unroll=self.solver_unroll)
         bs = BallState(setpoint, lo, hi, status, jnp.int32(0), data, ref, start,
                        jnp.float32(0.0))
         zero = jnp.float32(0.0)
@@ -275,7 +279,8 @@ class BallOnPlate(Env):
         soft = soft_penalty_factor(self.limits, new_sp, self.soft_threshold)
         r = shaped_reward(self.action_mode, report._replace(velocity=base), soft)
 
-        lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode)
+        lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode,
+                                      unroll=self.solver_unroll)
         new = bs._replace(setpoint=new_sp, acc_lo=lo, acc_hi=hi, status=status, step=step,
                           physics=data, failed=failed)
         metrics = {"velocity": report.velocity, "violation": report.violation,

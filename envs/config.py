@@ -6,7 +6,8 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["merge", "check_choice", "check_positive", "check_fraction", "whole_ratio"]
+__all__ = ["merge", "check_bool", "check_choice", "check_positive", "check_fraction",
+           "whole_ratio"]
 
 # Two times whose ratio must be a whole number (steps per episode, physics
 # substeps per decision step) may differ from one by this relative amount:
@@ -31,6 +32,14 @@ def check_choice(cfg: Mapping[str, Any], field: str, choices: Iterable[str]) -> 
     value = cfg[field]
     if value not in choices:
         raise ValueError(f"{field} must be one of {choices}, got {value!r}")
+    return value
+
+
+def check_bool(cfg: Mapping[str, Any], field: str) -> bool:
+    """``cfg[field]`` if it is a bool (not a number or a string)."""
+    value = cfg[field]
+    if not isinstance(value, bool):
+        raise ValueError(f"{field} must be true or false, got {value!r}")
     return value
 
 

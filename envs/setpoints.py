@@ -99,15 +99,18 @@ def normalized(x, lo, hi):
     return (2.0 * x - (hi + lo)) / (hi - lo)
 
 
-def action_range(limits: js.JointLimits, dt, state: SetpointState, mode: str):
+def action_range(limits: js.JointLimits, dt, state: SetpointState, mode: str, *,
+                 unroll: bool = False):
     """``(acc_lo, acc_hi, status)``: where the next setpoint may lie in ``mode``.
 
     ``mode`` is a Python string (static). ``status`` is jaxsafe's per-joint
-    status in ``"safe"`` mode and zeros otherwise.
+    status in ``"safe"`` mode and zeros otherwise. ``unroll``: the safe
+    range's solver loop unrolled (``jaxsafe.safe_acceleration_range_with_status``);
+    the environments' ``solver_unroll`` config field.
     """
     if mode == "safe":
         return js.safe_acceleration_range_with_status(limits, dt, state.pos, state.vel,
-                                                      state.acc)
+                                                      state.acc, unroll=unroll)
     lo = jnp.maximum(limits.acc_min, state.acc + limits.jerk_min * dt)
     hi = jnp.minimum(limits.acc_max, state.acc + limits.jerk_max * dt)
     hi = jnp.maximum(hi, lo)  # acc inside its limits makes this a no-op; keeps lo <= hi anyway

@@ -68,7 +68,10 @@ def default_config() -> dict[str, Any]:
     ``init_pos_fraction``: start at rest at positions uniform in
     ``+-init_pos_fraction * p_max`` (0 starts at zero, as the paper's optimal
     reference does). ``physics_dt``: simulation step (s) of the mjx backend,
-    at most 1/240 s, ``1 / freq`` a whole multiple of it.
+    at most 1/240 s, ``1 / freq`` a whole multiple of it. ``solver_unroll``:
+    the safe range's root finder unrolled (:func:`envs.setpoints.action_range`;
+    false, a loop: inside brax's scans it compiles many times faster on CPU,
+    and the GPU's Pallas kernel ignores it).
     """
     return {
         "freq": 20.0,
@@ -79,6 +82,7 @@ def default_config() -> dict[str, Any]:
         "soft_threshold": 0.5,
         "init_pos_fraction": 0.0,
         "physics_dt": 1.0 / 240.0,
+        "solver_unroll": False,
     }
 
 
@@ -134,6 +138,7 @@ class VelocityMax(Env):
         self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
         self.init_pos_fraction = cfgmod.check_fraction(cfg, "init_pos_fraction")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
+        self.solver_unroll = cfgmod.check_bool(cfg, "solver_unroll")
         self.config = cfg
         self.limits = float32_limits(self.dt, self.jerk_factor)
         self._dt32 = jnp.float32(self.dt)
@@ -161,7 +166,8 @@ class VelocityMax(Env):
         u = jax.random.uniform(rng, (N_JOINTS,), jnp.float32, -1.0, 1.0)
         pos0 = u * self.init_pos_fraction * self.limits.pos_max
         setpoint = rest_state(pos0)
-        lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode)
+        lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode,
+                                      unroll=self.solver_unroll)
         physics = None if self.sim is None else self.sim.init(setpoint.pos)
         es = EnvState(setpoint, lo, hi, status, jnp.int32(0), physics)
         zero = jnp.float32(0.0)
@@ -184,7 +190,8 @@ class VelocityMax(Env):
         if self.sim is not None:
             physics, tracking = self.sim.track(physics, es.setpoint, acc_next)
             metrics["tracking_error"] = tracking
-        lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode)
+        lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode,
+                                      unroll=self.solver_unroll)
         new = EnvState(new_sp, lo, hi, status, es.step + 1, physics)
         soft = soft_penalty_factor(self.limits, new_sp, self.soft_threshold)
         r = reward(self.action_mode, report, soft)

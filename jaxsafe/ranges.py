@@ -515,24 +515,25 @@ def _search_bounds(side: _Side, dt, pos, vel, acc):
     return bottom, top, cap
 
 
-def _solve(side: _Side, dt, pos, vel, acc):
+def _solve(side: _Side, dt, pos, vel, acc, unroll: bool):
     """Largest setpoint the search returns: ``(x, infeasible, case)``; case 0 a
     root (or a cap) at the search target, 1 the top, 2 the bottom (flagged),
     3 / 4 the certificate tail / the bottom, accepted but above the target.
 
     Operands are 1-D arrays of one length (see :func:`_flat_operands`); where
-    the solve runs is :data:`SOLVER_KERNEL`.
+    the solve runs is :data:`SOLVER_KERNEL`; ``unroll``: see :data:`SOLVER_UNROLL`
+    (XLA only).
     """
     kernel = SOLVER_KERNEL
     if kernel == "xla":
-        return _solve_elementwise(side, dt, pos, vel, acc, unroll=SOLVER_UNROLL)
+        return _solve_elementwise(side, dt, pos, vel, acc, unroll=unroll)
     if kernel in ("pallas", "interpret"):
         return _solve_blockwise(kernel == "interpret", side, dt, pos, vel, acc)
     if kernel != "auto":
         raise ValueError(f"SOLVER_KERNEL must be auto, xla, pallas or interpret, got {kernel!r}")
     return jax.lax.platform_dependent(
         side, dt, pos, vel, acc,
-        default=lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL),
+        default=lambda *a: _solve_elementwise(*a, unroll=unroll),
         cuda=lambda *a: _solve_blockwise(False, *a))
 
 
@@ -673,16 +674,16 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     return x, infeasible, case
 
 
-@jax.custom_jvp
-def _upper_end(side: _Side, dt, pos, vel, acc):
-    x, infeasible, _ = _solve(side, dt, pos, vel, acc)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _upper_end(unroll: bool, side: _Side, dt, pos, vel, acc):
+    x, infeasible, _ = _solve(side, dt, pos, vel, acc, unroll)
     return x, infeasible.astype(x.dtype)
 
 
 @_upper_end.defjvp
-def _upper_end_jvp(primals, tangents):
+def _upper_end_jvp(unroll, primals, tangents):
     side, dt, pos, vel, acc = primals
-    x, infeasible, case = _solve(side, dt, pos, vel, acc)
+    x, infeasible, case = _solve(side, dt, pos, vel, acc, unroll)
     _, (t_bot, t_top) = jax.jvp(lambda s, a: _bounds(s, a), (side, acc), (tangents[0], tangents[4]))
     _, t_tail = jax.jvp(_clipped_tail, primals, tangents)
     # Implicit function theorem at the root: dg = g_x dx + g_args d(args) = 0.
@@ -738,7 +739,8 @@ def _float_dtype(*xs):
     return dtype if jnp.issubdtype(dtype, jnp.floating) else jnp.result_type(float)
 
 
-def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
+def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc, *,
+                                        unroll: bool | None = None):
     """Safe range of the next acceleration setpoint, and a status per joint.
 
     Args:
@@ -746,6 +748,14 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
       dt: time between decision steps (s), scalar or broadcastable array, > 0.
       pos, vel, acc: the joint state at the current decision step (rad, rad/s,
         rad/s^2), broadcastable to ``(..., n_joints)``.
+      unroll: how XLA runs the root finder's iterations (not where
+        :data:`SOLVER_KERNEL` picks the Pallas kernel): ``True``, unrolled,
+        the fastest call (one fused kernel) but a long compile, much longer
+        inside a ``lax.scan``; ``False``, as a loop, for ranges computed inside
+        scans (rollouts, environment steps), where it compiles many times
+        faster; ``None``, :data:`SOLVER_UNROLL`. The same iterations, but
+        rounding can differ between the two programs and steer the search
+        to another accepted end (:data:`jaxsafe.rollout.rolled_range`).
 
     Returns:
       ``(acc_lo, acc_hi, status)``: any setpoint in ``[acc_lo, acc_hi]``
@@ -762,7 +772,8 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
     (``tests/test_safety.py``, an ``xfail`` test).
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
-    return _range_with_status(limits, dt, pos, vel, acc)
+    return _range_with_status(limits, dt, pos, vel, acc,
+                              unroll=SOLVER_UNROLL if unroll is None else bool(unroll))
 
 
 # Jitted once per input signature, so that a call outside jit (eager, or under
@@ -770,30 +781,33 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
 # by one: eager calls took 6-10 s each, and a bare vmap 230-270 s (a compile
 # for each batched jnp helper) on the 2-core CPU. Inside a caller's jit it is
 # inlined, so the program is the same.
-@jax.jit
-def _range_with_status(limits: JointLimits, dt, pos, vel, acc):
+@functools.partial(jax.jit, static_argnames="unroll")
+def _range_with_status(limits: JointLimits, dt, pos, vel, acc, unroll: bool):
     dtype = _float_dtype(pos, vel, acc)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
     upper, lower = _sides(limits, dt, dtype)
-    return _range_from_sides(upper, lower, dt, pos, vel, acc)
+    return _range_from_sides(upper, lower, dt, pos, vel, acc, unroll)
 
 
-def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc):
+def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc,
+                      unroll: bool | None = None):
     """:func:`_range_with_status` on sides prepared by :func:`_sides`.
 
     For callers that evaluate many states under the same limits and dt (the
     lookahead range's root finding): the sides, with their brake-scale
     bisection, are then computed once. ``pos, vel, acc`` are in the sides'
-    dtype; every operand broadcasts to one shape.
+    dtype; every operand broadcasts to one shape. ``unroll``: as in
+    :func:`safe_acceleration_range_with_status`.
     """
+    unroll = SOLVER_UNROLL if unroll is None else unroll
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
     upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
-    hi, bad_hi = _upper_end(upper, dt, pos_s, vel_s, acc_s)
-    neg_lo, bad_lo = _upper_end(lower, dt, -pos_s, -vel_s, -acc_s)
+    hi, bad_hi = _upper_end(unroll, upper, dt, pos_s, vel_s, acc_s)
+    neg_lo, bad_lo = _upper_end(unroll, lower, dt, -pos_s, -vel_s, -acc_s)
     # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
     hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
         jnp.stack([hi, bad_hi, neg_lo, bad_lo]))
@@ -821,13 +835,14 @@ def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc):
     return lo.reshape(shape), hi.reshape(shape), status.reshape(shape)
 
 
-def safe_acceleration_range(limits: JointLimits, dt, pos, vel, acc):
+def safe_acceleration_range(limits: JointLimits, dt, pos, vel, acc, *,
+                            unroll: bool | None = None):
     """Safe range ``(acc_lo, acc_hi)`` of the next acceleration setpoint (rad/s^2).
 
     See :func:`safe_acceleration_range_with_status` for arguments and the
     guarantee; this variant drops the status.
     """
-    lo, hi, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc)
+    lo, hi, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc, unroll=unroll)
     return lo, hi
 
 

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsafe.kinematics import step_compensated
 from jaxsafe.limits import JointLimits
-from jaxsafe.ranges import action_to_acceleration, safe_acceleration_range_with_status
+from jaxsafe.ranges import (
+    _check_inputs,
+    action_to_acceleration,
+    safe_acceleration_range_with_status,
+)
 
 __all__ = ["Trajectory", "rollout"]
 
@@ -36,11 +42,21 @@ class Trajectory(NamedTuple):
 Policy = Callable[[jax.Array, jnp.ndarray, jnp.ndarray, jnp.ndarray], jnp.ndarray]
 RangeFn = Callable[..., tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]]
 
+# The default range inside the scan: the solver's loop rolled. Unrolled
+# (jaxsafe.ranges.SOLVER_UNROLL), a 60-step rollout of 64 x 7 joints did not
+# compile within 5 minutes on the 2-core CPU, against 20 s rolled (session 21).
+# The iterations are the same, but not the rounding of XLA's two programs: at
+# 2.5 Hz, float64, 10% of the ends of bang-bang states differed, by up to
+# 5.5e-4 rad/s^2 (session 22), where that rounding turned an accept into a
+# reject on a residual flat near the target. Either end is accepted by the
+# search; the safety tests check this rolled program's rollouts.
+rolled_range: RangeFn = functools.partial(safe_acceleration_range_with_status, unroll=False)
+
 
 def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
             policy: Policy | None = None, num_steps: int | None = None,
             key: jax.Array | None = None,
-            safe_range: RangeFn = safe_acceleration_range_with_status) -> Trajectory:
+            safe_range: RangeFn = rolled_range) -> Trajectory:
     """Generate a trajectory whose every setpoint lies in the safe range.
 
     Give either ``actions`` (``(num_steps, ...)`` in [-1, 1]) or a ``policy``
@@ -48,7 +64,8 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
     (a fresh subkey is split off per step). Each action is mapped onto the
     safe range with :func:`action_to_acceleration`. ``safe_range`` computes
     that range and its status (same signature as
-    :func:`jaxsafe.safe_acceleration_range_with_status`, the default; e.g.
+    :func:`jaxsafe.safe_acceleration_range_with_status`; the default is that
+    function with its solver loop rolled, :data:`rolled_range`; e.g.
     :func:`jaxsafe.lookahead_acceleration_range_with_status`).
     """
     if (actions is None) == (policy is None):
@@ -59,8 +76,10 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     # Validate eagerly once (inside the scan everything is traced), and carry
     # the state at the full broadcast shape of state, limits and dt.
-    lo0, _, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc)  # validates
-    pos, vel, acc = (jnp.broadcast_to(v, lo0.shape) for v in (pos, vel, acc))
+    _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
+    shape = np.broadcast_shapes(pos.shape, vel.shape, acc.shape, np.shape(dt),
+                                *(np.shape(v) for v in vars(limits).values()))
+    pos, vel, acc = (jnp.broadcast_to(v, shape) for v in (pos, vel, acc))
 
     def one_step(state, inputs):
         p, v, a, p_err, v_err = state

@@ -66,7 +66,8 @@ def test_registry_and_config_errors():
            ({"backend": "bullet"}, "backend"), ({"soft_threshold": 1.0}, "soft_threshold"),
            ({"jerk_factor": -1.0}, "jerk_factor"), ({"init_pos_fraction": 1.0},
                                                     "init_pos_fraction"),
-           ({"frequency": 20.0}, "frequency"), ({"freq": "20"}, "freq")]
+           ({"frequency": 20.0}, "frequency"), ({"freq": "20"}, "freq"),
+           ({"solver_unroll": 1}, "solver_unroll"), ({"solver_unroll": "no"}, "solver_unroll")]
     for overrides, field in bad:
         with pytest.raises(ValueError, match=field):
             envs.make("velocity_max", **overrides)

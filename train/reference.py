@@ -87,7 +87,7 @@ def reference_episode(limits: js.JointLimits, dt, steps: int, pos0) -> Reference
 
     def body(state, _):
         p, v, a, p_err, v_err = state
-        lo, hi = js.safe_acceleration_range(limits, dt, p, v, a)
+        lo, hi = js.safe_acceleration_range(limits, dt, p, v, a, unroll=False)  # in a scan
         a1 = _cruise_acceleration(limits, dt, p, v, a, lo, hi)
         p1, v1, p_err, v_err = js.kinematics.step_compensated(p, v, a, a1, dt, p_err, v_err)
         return (p1, v1, a1, p_err, v_err), (a1, v1)
