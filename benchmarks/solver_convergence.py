@@ -75,7 +75,7 @@ def _ends(limits, dt, p, v, a):
     out = []
     for side, sign in ((lower, -1.0), (upper, 1.0)):
         state = (sign * p_, sign * v_, sign * a_)
-        x, _, case = ranges._solve(side, dt_, *state)
+        x, _, case = ranges._solve(side, dt_, *state, ranges.SOLVER_UNROLL)
         out.append((x, ranges._residual(side, dt_, *state, x), case))
     return [jnp.concatenate([o[k] for o in out]) for k in range(3)]
 

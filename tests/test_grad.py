@@ -69,7 +69,7 @@ def _non_roots(limits, dt, p, v, a):
 
     def gap(side, sign):
         state = (sign * p_, sign * v_, sign * a_)
-        x, _, case = ranges._solve(side, dt_, *state)
+        x, _, case = ranges._solve(side, dt_, *state, ranges.SOLVER_UNROLL)
         below = ranges._residual(side, dt_, *state, x) < -ROOT_GAP
         return ((case == 0) & below).reshape(p.shape)  # case 0: a root, said the solve
 
