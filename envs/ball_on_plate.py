@@ -130,7 +130,7 @@ def default_config() -> dict[str, Any]:
         "backend": "mjx",
         "soft_threshold": 0.5,
         "physics_dt": 1.0 / 240.0,
-        "solver_unroll": False,
+        "solver_unroll": True,
         "reference_amplitude": 0.1,
         "reference_freq": (0.1, 0.4),
         "tracking_tolerance": 0.25,

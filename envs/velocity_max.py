@@ -70,8 +70,12 @@ def default_config() -> dict[str, Any]:
     reference does). ``physics_dt``: simulation step (s) of the mjx backend,
     at most 1/240 s, ``1 / freq`` a whole multiple of it. ``solver_unroll``:
     the safe range's root finder unrolled (:func:`envs.setpoints.action_range`;
-    false, a loop: inside brax's scans it compiles many times faster on CPU,
-    and the GPU's Pallas kernel ignores it).
+    the GPU's Pallas kernel ignores it). True, the default, steps faster on
+    CPU: the smoke preset ran about 3 400 steps/s rolled, alone on the 2-core
+    CPU, and about 5 500 unrolled while sharing it with a test run (session
+    22). False compiles faster inside brax's scans (142 against 283 s to the
+    smoke run's first evaluation; the tests' tiny trainings, mostly compile,
+    239 s against 342 s).
     """
     return {
         "freq": 20.0,
@@ -82,7 +86,7 @@ def default_config() -> dict[str, Any]:
         "soft_threshold": 0.5,
         "init_pos_fraction": 0.0,
         "physics_dt": 1.0 / 240.0,
-        "solver_unroll": False,
+        "solver_unroll": True,
     }
 
 

@@ -34,7 +34,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 # per training step; 6 evaluations over 20 episodes of 100 steps (20 Hz, 5 s).
 TINY = ["--set", "num_envs=32", "--set", "batch_size=32", "--set", "num_minibatches=2",
         "--set", "unroll_length=5", "--set", "num_updates_per_batch=1",
-        "--set", "num_evals=6", "--set", "num_eval_envs=8", "--trajectories", "20"]
+        "--set", "num_evals=6", "--set", "num_eval_envs=8", "--trajectories", "20",
+        # The solver as a loop: these runs are mostly compile, which it cuts
+        # (a tiny run: 239 s against 342 s unrolled, session 22).
+        "--env", '{"solver_unroll": false}']
 # Generous: one compile of brax PPO is ~30 s on the 2-core CPU, and 300 s ran
 # out in a CI dry run on a loaded one.
 RUN_TIMEOUT_S = 600
