@@ -100,7 +100,7 @@ def normalized(x, lo, hi):
 
 
 def action_range(limits: js.JointLimits, dt, state: SetpointState, mode: str, *,
-                 unroll: bool = True):
+                 unroll: bool):
     """``(acc_lo, acc_hi, status)``: where the next setpoint may lie in ``mode``.
 
     ``mode`` is a Python string (static). ``status`` is jaxsafe's per-joint

@@ -716,8 +716,10 @@ def _flat_operands(shape, *operands):
     return jax.lax.optimization_barrier(flat)
 
 
-def _check_inputs(limits: JointLimits, dt, **state) -> None:
-    """Eager validation (outside jit): types, dt, and broadcastable shapes."""
+def _check_inputs(limits: JointLimits, dt, **state) -> tuple[int, ...]:
+    """Eager validation (outside jit): types, dt, and broadcastable shapes.
+
+    Returns the shape that state, dt and limits broadcast to."""
     if not isinstance(limits, JointLimits):
         raise ValueError(f"limits must be a JointLimits, got {type(limits).__name__}")
     _check_dt(dt)
@@ -725,13 +727,14 @@ def _check_inputs(limits: JointLimits, dt, **state) -> None:
     shapes["dt"] = np.shape(dt)
     shapes["limits"] = np.broadcast_shapes(*(np.shape(v) for v in vars(limits).values()))
     try:
-        np.broadcast_shapes(*shapes.values())
+        shape = np.broadcast_shapes(*shapes.values())
     except ValueError:
         desc = ", ".join(f"{k}{v}" for k, v in shapes.items())
         raise ValueError(f"shapes do not broadcast: {desc}") from None
     for name, value in state.items():
         if _is_concrete(value) and not np.issubdtype(np.asarray(value).dtype, np.number):
             raise ValueError(f"{name} must be numeric, got dtype {np.asarray(value).dtype}")
+    return shape
 
 
 def _float_dtype(*xs):

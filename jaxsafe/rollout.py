@@ -8,7 +8,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxsafe.kinematics import step_compensated
 from jaxsafe.limits import JointLimits
@@ -18,7 +17,7 @@ from jaxsafe.ranges import (
     safe_acceleration_range_with_status,
 )
 
-__all__ = ["Trajectory", "rollout"]
+__all__ = ["Trajectory", "rolled_range", "rollout"]
 
 
 class Trajectory(NamedTuple):
@@ -76,9 +75,7 @@ def rollout(limits: JointLimits, dt, pos, vel, acc, actions=None, *,
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     # Validate eagerly once (inside the scan everything is traced), and carry
     # the state at the full broadcast shape of state, limits and dt.
-    _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
-    shape = np.broadcast_shapes(pos.shape, vel.shape, acc.shape, np.shape(dt),
-                                *(np.shape(v) for v in vars(limits).values()))
+    shape = _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
     pos, vel, acc = (jnp.broadcast_to(v, shape) for v in (pos, vel, acc))
 
     def one_step(state, inputs):
