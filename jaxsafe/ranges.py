@@ -135,7 +135,9 @@ SOLVER_UNROLL = True
 # "xla" elsewhere. On an H200 XLA:GPU's fusion of the solve ran 22x slower
 # than the kernel (benchmarks/kernels.py; its program is 5.5x larger, which
 # points at intermediates recomputed across fusions); the kernel keeps them
-# in registers.
+# in registers. "auto" in a process without a CUDA backend traces the "xla"
+# program alone (:func:`_has_cuda`): to lower for a CUDA GPU from such a
+# process (ahead of time), set "pallas".
 SOLVER_KERNEL = "auto"
 
 # The root finder accepts a candidate only when its worst residual (a violation
@@ -531,10 +533,27 @@ def _solve(side: _Side, dt, pos, vel, acc, unroll: bool):
         return _solve_blockwise(kernel == "interpret", side, dt, pos, vel, acc)
     if kernel != "auto":
         raise ValueError(f"SOLVER_KERNEL must be auto, xla, pallas or interpret, got {kernel!r}")
+    if not _has_cuda():
+        return _solve_elementwise(side, dt, pos, vel, acc, unroll=unroll)
     return jax.lax.platform_dependent(
         side, dt, pos, vel, acc,
         default=lambda *a: _solve_elementwise(*a, unroll=unroll),
         cuda=lambda *a: _solve_blockwise(False, *a))
+
+
+def _has_cuda() -> bool:
+    """Whether this process has a CUDA backend, the only one "auto" runs the
+    kernel on. Without one, ``lax.platform_dependent`` would still trace the
+    kernel's branch, for a lowering the process never makes: it doubled the
+    range's trace time (3.3 s against 1.6 s at 32 x 7 float32, 2-core CPU,
+    session 23), paid again by every program that calls the range."""
+    for name in ("cuda", "gpu"):  # the backend's name, or its platform's
+        try:
+            if any(d.platform in ("cuda", "gpu") for d in jax.devices(name)):
+                return True
+        except RuntimeError:  # "Unknown backend": none installed or none found
+            pass
+    return False
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))

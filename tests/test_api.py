@@ -9,6 +9,11 @@ import jaxsafe as js
 
 DT = 0.05
 LIM = js.JointLimits.iiwa7(DT)
+# Each new shape or transform compiles the unrolled solve again (30 to 50 s on
+# CI's CPU), so tests share two: eager calls at BATCH, and one jit of the
+# status variant at (7,).
+BATCH = (3, 5, 7)
+_jitted_with_status = jax.jit(js.safe_acceleration_range_with_status)
 
 
 def test_from_rest_the_range_is_symmetric_and_within_jerk_and_acc():
@@ -29,10 +34,10 @@ def test_published_anchor_4hz_from_rest():
 
 def test_broadcasting_over_leading_batch_axes_and_dt_array():
     key = jax.random.PRNGKey(0)
-    pos = jax.random.uniform(key, (3, 5, 7), minval=-1, maxval=1)
-    z = jnp.zeros((3, 5, 7))
+    pos = jax.random.uniform(key, BATCH, minval=-1, maxval=1)
+    z = jnp.zeros(BATCH)
     lo, hi = js.safe_acceleration_range(LIM, DT, pos, z, z)
-    assert lo.shape == hi.shape == (3, 5, 7)
+    assert lo.shape == hi.shape == BATCH
     dts = jnp.full((3, 1, 1), DT)
     lo2, hi2 = js.safe_acceleration_range(LIM, dts, pos, z, z)
     np.testing.assert_allclose(lo2, lo)
@@ -40,15 +45,18 @@ def test_broadcasting_over_leading_batch_axes_and_dt_array():
 
 
 def test_jit_and_vmap_agree_with_eager():
-    pos = jnp.linspace(-2.5, 2.5, 7 * 4).reshape(4, 7)
-    vel = jnp.full((4, 7), 0.7)
-    acc = jnp.full((4, 7), -2.0)
-    eager = js.safe_acceleration_range(LIM, DT, pos, vel, acc)
-    jitted = jax.jit(js.safe_acceleration_range)(LIM, DT, pos, vel, acc)
+    pos = jnp.linspace(-2.5, 2.5, int(np.prod(BATCH))).reshape(BATCH)
+    vel = np.full(BATCH, 0.7)  # numpy: jnp.full of a Python float is weakly typed,
+    acc = np.full(BATCH, -2.0)  # a program of its own
+    eager = js.safe_acceleration_range_with_status(LIM, DT, pos, vel, acc)
+    rows = [_jitted_with_status(LIM, DT, p, v, a) for p, v, a in
+            zip(*(x.reshape(-1, 7) for x in (pos, vel, acc)))]  # one compile, at (7,)
+    jitted = [np.stack(part).reshape(BATCH) for part in zip(*rows)]
     vmapped = jax.vmap(js.safe_acceleration_range, in_axes=(None, None, 0, 0, 0))(
         LIM, DT, pos, vel, acc)
-    for a, b, c in zip(eager, jitted, vmapped):
+    for a, b in zip(eager, jitted):
         np.testing.assert_allclose(a, b)
+    for a, c in zip(eager, vmapped):
         np.testing.assert_allclose(a, c)
 
 
@@ -70,7 +78,7 @@ def test_action_mapping_and_inverse():
 
 
 def test_velocity_and_position_ranges_are_the_images_of_the_acceleration_range():
-    pos, vel, acc = jnp.full(7, 0.3), jnp.full(7, 0.5), jnp.full(7, 1.0)
+    pos, vel, acc = np.full(7, 0.3), np.full(7, 0.5), np.full(7, 1.0)
     lo, hi = js.safe_acceleration_range(LIM, DT, pos, vel, acc)
     vlo, vhi = js.safe_velocity_range(LIM, DT, pos, vel, acc)
     plo, phi = js.safe_position_range(LIM, DT, pos, vel, acc)
@@ -83,8 +91,7 @@ def test_velocity_and_position_ranges_are_the_images_of_the_acceleration_range()
 def test_nonfinite_state_gives_flag_not_nan_inside_jit():
     pos = jnp.array([0.0, jnp.nan, 0.0, 0.0, jnp.inf, 0.0, 0.0])
     acc = jnp.array([0.0, 0.0, jnp.nan, 0.0, 0.0, 0.0, 3.0])
-    fn = jax.jit(js.safe_acceleration_range_with_status)
-    lo, hi, status = fn(LIM, DT, pos, jnp.zeros(7), acc)
+    lo, hi, status = _jitted_with_status(LIM, DT, pos, jnp.zeros(7), acc)
     assert np.isfinite(lo).all() and np.isfinite(hi).all()
     np.testing.assert_array_equal(np.asarray(status) == js.Status.NONFINITE,
                                   [False, True, True, False, True, False, False])

@@ -34,9 +34,17 @@ def _states(dtype, freq=4.0, steps=30, robots=24):
     return limits.astype(dtype), dtype(dt), flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
 
+# The XLA side of each comparison runs the solver's loop rolled (unroll=False):
+# the kernel's body is that rolled loop (ranges._solve_blockwise; it ignores
+# ``unroll``), and the rolled program compiles in a fraction of the unrolled
+# one's time (rolled and unrolled XLA programs may round apart:
+# ranges.py, SOLVER_UNROLL).
+ROLLED = False
+
+
 def _range(limits, dt, p, v, a):
     return jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
-        limits, dt, p, v, a))(p, v, a)
+        limits, dt, p, v, a, unroll=ROLLED))(p, v, a)
 
 
 # float64 is slow-marked (33 s of CI): the vmap test below compares the float64
@@ -96,12 +104,12 @@ def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
 def test_second_order_derivatives_trace_with_the_kernel(kernel):
     """At second order the kernel's own derivative rule (XLA's program) is used:
     without it, differentiating the batching rule recursed without end, on the
-    CPU too ("auto" traces the CUDA branch). Traced only: compiling a Hessian
-    of the unrolled solve takes minutes."""
+    CPU too ("pallas" is the branch "auto" takes on a CUDA GPU). Traced only:
+    compiling a Hessian of the unrolled solve takes minutes."""
     limits = js.JointLimits.iiwa7(0.1)
     v, a = jnp.full((1, 7), 0.2), jnp.zeros((1, 7))
     f = lambda p: js.safe_acceleration_range(limits, 0.1, p, v, a)[1].sum()
-    kernel("auto")
+    kernel("pallas")
     traced = jax.jit(jax.jacfwd(jax.grad(f))).trace(jnp.full((1, 7), 0.1))
     assert traced.out_info.shape == (1, 7, 1, 7)
 
@@ -113,7 +121,7 @@ def test_gradients_with_the_kernel_match(kernel):
 
     def grads():
         return jax.jit(jax.grad(lambda p, v, a: sum(
-            e.sum() for e in js.safe_acceleration_range(limits, dt, p, v, a)),
+            e.sum() for e in js.safe_acceleration_range(limits, dt, p, v, a, unroll=ROLLED)),
             argnums=(0, 1, 2)))(p, v, a)
 
     kernel("xla")

@@ -25,7 +25,13 @@ EPISODES = 128  # CI; the slow test below runs 1000 per frequency
 
 @functools.cache
 def _env(**config):
-    return envs.make("velocity_max", **config)
+    """The environment with the solver's loop rolled unless ``config`` says
+    otherwise: these tests are mostly compile time, which the loop cuts
+    (test_deterministic_per_key: 104 s against 188 s unrolled, session 22).
+    Both loops are the same search; the unrolled one, the environments'
+    default, is checked where the range is called directly (test_api,
+    test_tightness, test_grad)."""
+    return envs.make("velocity_max", **{"solver_unroll": False, **config})
 
 
 def _policy(bang):
@@ -71,6 +77,9 @@ def test_registry_and_config_errors():
     for overrides, field in bad:
         with pytest.raises(ValueError, match=field):
             envs.make("velocity_max", **overrides)
+    # The default solver is the unrolled one (faster steps for real runs);
+    # building an environment compiles nothing.
+    assert envs.make("velocity_max").solver_unroll is True
     env = _env(freq=240.0)
     assert env.episode_length == 1200 and env.action_size == 7
     assert env.backend == "kinematic" and env.observation_size == 36

@@ -187,3 +187,54 @@ def test_range_from_an_off_distribution_ok_state_is_never_wider_than_exact():
     p2, v2 = (float(np.asarray(x)) for x in js.step(p, v, a, lo, dt))
     dead = np.isnan(exact_range(lim, dt, p2, v2, float(lo), tol=ORACLE_TOL)[0])
     assert not dead, "the range's lower end leads to a state with no safe setpoint"
+
+
+# A range this narrow (fraction of the acceleration span) counts as a point
+# below: 1e-9 is far above the solver's rounding (ends at the target to ~1e-13
+# of the span) and far below any range a rollout chooses inside on purpose.
+NARROW = 1e-9
+NEAR_LIMIT = 0.05  # "near" a position limit: within this fraction of the span
+NARROW_STATES = 6  # the narrow states nearest a position limit that are checked
+
+
+def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
+    """After a hard brake toward a position limit (bang-bang, 2.5 Hz, random
+    limits) the next range can be a point, ends 1e-11 apart. Such a range must
+    lie inside the exact one (the oracle's), and both its ends must lead to a
+    state with status OK and a non-empty range: a solver returning ends a few
+    tolerances inside its target turned these into EMPTY ranges (session 21),
+    which the rollouts above catch only where their actions happen to take
+    an end. (The exact range is not always a point there: at one of these
+    states it is [-4.03, 0], a loss of tightness, not of safety.)"""
+    freq, seed = 2.5, 1
+    dt = 1.0 / freq
+    limits = random_limits(seed, 7, dt)
+    pos0 = _start_positions(limits, seed, np.float64)
+    acts = actions("bang", seed, STEPS, (BATCH, 7), switch_prob=min(0.1, 20.0 / freq))
+    tr = _rollout(limits, dt, pos0, acts)  # the compile of the test above, reused
+    lo, hi = np.asarray(tr.acc_lo), np.asarray(tr.acc_hi)  # the range at each state but the last
+    p, v, a = (np.asarray(x)[:-1] for x in (tr.pos, tr.vel, tr.acc))
+    span_a = np.asarray(limits.acc_max - limits.acc_min)
+    span_p = np.asarray(limits.pos_max - limits.pos_min)
+    gap = np.minimum(limits.pos_max - p, p - limits.pos_min) / span_p
+    narrow = ((hi - lo) <= NARROW * span_a) & (gap <= NEAR_LIMIT)
+    picked = np.argwhere(narrow)[np.argsort(gap[narrow], kind="stable")[:NARROW_STATES]]
+    assert len(picked) == NARROW_STATES, f"premise: only {len(picked)} narrow states"
+    nxt = []  # the states each end of each picked range leads to
+    for t, b, j in picked:
+        lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+        exact_lo, exact_hi = exact_range(lim, dt, p[t, b, j], v[t, b, j], a[t, b, j],
+                                         tol=ORACLE_TOL)
+        slack = 10 * ORACLE_TOL * span_a[j]  # the oracle's ends are outer bounds
+        assert exact_lo - slack <= lo[t, b, j] <= hi[t, b, j] <= exact_hi + slack, (t, b, j)
+        for end in (lo[t, b, j], hi[t, b, j]):
+            p1, v1 = (float(x) for x in js.step(p[t, b, j], v[t, b, j], a[t, b, j], end, dt))
+            nxt.append((j, p1, v1, float(end)))
+    js_, p1, v1, a1 = (np.array(c) for c in zip(*nxt))
+    sel = lambda x: np.asarray(x)[js_]  # noqa: E731  each state's own joint's limits
+    one = js.JointLimits(**{k: sel(val) for k, val in vars(limits).items()})
+    lo1, hi1, status1 = (np.asarray(x) for x in
+                         js.safe_acceleration_range_with_status(one, dt, p1, v1, a1,
+                                                                   unroll=False))
+    assert (status1 == js.Status.OK).all(), status1
+    assert (lo1 <= hi1).all(), hi1 - lo1
