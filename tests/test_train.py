@@ -385,7 +385,9 @@ def test_warm_start_starts_from_the_other_runs_policy(run, warm, tmp_path, capsy
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from paper_tables import tables
 
-    result = evaluate(out, episodes=4, references=False)
+    # 8 episodes, as test_resumed_parameters_continue_from_the_checkpoint: the
+    # same program (parameters are arguments), loaded from the compilation cache.
+    result = evaluate(out, episodes=8, references=False)
     assert result["trained_by"] == str(out) and result["init_from"] == str(source.resolve())
     assert "warm start from run" in tables([result])
     assert provenance(out, source) == (run["out"].resolve(), None)

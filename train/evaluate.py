@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import pathlib
 import string
@@ -98,8 +99,18 @@ def load_policy(folder: str | pathlib.Path, config: RunConfig, env,
                                                preprocess_observations_fn=normalize,
                                                **network_kwargs(config.preset),
                                                **train_networks.prior_kwargs(arch, env))
-    inference = ppo_networks.make_inference_fn(network)(params, deterministic=deterministic)
-    return (lambda key, obs: inference(obs, key)[0]), manifest
+    make_policy = ppo_networks.make_inference_fn(network)
+    act = functools.partial(_act, make_policy, deterministic)
+    # The parameters are the Partial's leaves: the rollouts below take them as
+    # arguments, not as constants of their program, so evaluations of other
+    # checkpoints of one network compile the same program (a hit in JAX's
+    # persistent cache) instead of one program each.
+    return jax.tree_util.Partial(act, params), manifest
+
+
+def _act(make_policy, deterministic: bool, params, key, obs):
+    """The action of brax's inference function with these parameters."""
+    return make_policy(params, deterministic=deterministic)(obs, key)[0]
 
 
 def random_policy(action_size: int) -> Policy:
@@ -184,17 +195,20 @@ def episode_metrics_of(env, policies: list[Policy], episodes: int, seed: int = 0
     if chunk is None:
         chunk = MJX_CHUNK if getattr(env, "backend", None) == "mjx" else CHUNK
 
-    if len(policies) == 1:  # no switch: the program of a single policy
-        def act(key, obs, index):
-            return policies[0](key, obs)
-    else:
-        def act(key, obs, index):
-            return jax.lax.switch(index, policies, key, obs)
+    # Policies travel as arguments (pytrees: a jax.tree_util.Partial's bound
+    # arguments, such as load_policy's parameters, are its leaves).
+    policies = [p if isinstance(p, jax.tree_util.Partial) else jax.tree_util.Partial(p)
+                for p in policies]
 
-    run = jax.jit(lambda key, n, index: _rollout(env, lambda k, o: act(k, o, index), key, n),
-                  static_argnums=1)
-    return [_episode_metrics(env, lambda key, n, i=i: run(key, n, jnp.int32(i)), episodes,
-                             seed, chunk) for i in range(len(policies))]
+    def act(policies, key, obs, index):
+        if len(policies) == 1:  # no switch: the program of a single policy
+            return policies[0](key, obs)
+        return jax.lax.switch(index, policies, key, obs)
+
+    run = jax.jit(lambda policies, key, n, index: _rollout(
+        env, lambda k, o: act(policies, k, o, index), key, n), static_argnums=2)
+    return [_episode_metrics(env, lambda key, n, i=i: run(policies, key, n, jnp.int32(i)),
+                             episodes, seed, chunk) for i in range(len(policies))]
 
 
 def _episode_metrics(env, run, episodes: int, seed: int, chunk: int) -> dict[str, np.ndarray]:
