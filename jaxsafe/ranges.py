@@ -126,6 +126,7 @@ SOLVER_ITERATIONS = 24  # even: pairs of a bisection and an Illinois step
 # :func:`safe_acceleration_range_with_status`). With several separate outputs
 # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
 # for each output, 3x the work (benchmarks/throughput.py measures the result).
+# The rolled loop solves both sides in one solve (:func:`_both_ends_in_one_solve`).
 SOLVER_UNROLL = True
 
 # Where each side's solve runs: "xla" (the elementwise program above, fused by
@@ -812,6 +813,29 @@ def _range_with_status(limits: JointLimits, dt, pos, vel, acc, unroll: bool):
     return _range_from_sides(upper, lower, dt, pos, vel, acc, unroll)
 
 
+def _both_ends_in_one_solve(upper: _Side, lower: _Side, dt, state, mirrored):
+    """``(hi, -lo, hi flagged, lo flagged)`` from one rolled solve over both sides.
+
+    The lower side's (mirrored) elements follow the upper side's, so the
+    program holds the solve once instead of twice: half the size, and half
+    the compile time (float64 4096 x 7 at 4 Hz: 3.6 s against 7.2 s rolled), with
+    the same values (bitwise, same machine). But it runs 1.25x slower (260
+    against 209 ms): XLA:CPU runs the two sides' kernels on two cores at once,
+    and one kernel over both is slower even on one core (134 against 107 ms
+    unrolled). So only the rolled loop (``unroll=False``), whose users are
+    compile-bound scans, takes it (session 23, 2-core Intel Xeon)."""
+    cat = lambda up, low: jnp.concatenate([up, low])  # noqa: E731
+    n = state[0].shape[0]
+    # Materialized first: a concatenation fused into the solve is re-selected
+    # at every use of its operand.
+    operands = jax.lax.optimization_barrier(
+        (jax.tree_util.tree_map(cat, upper, lower), cat(dt, dt),
+         *(cat(s, m) for s, m in zip(state, mirrored))))
+    ends, bad = _upper_end(False, *operands)
+    ends, bad = jax.lax.optimization_barrier(jnp.stack([ends, bad]))
+    return ends[:n], ends[n:], bad[:n], bad[n:]
+
+
 def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc,
                       unroll: bool | None = None):
     """:func:`_range_with_status` on sides prepared by :func:`_sides`.
@@ -828,11 +852,16 @@ def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc,
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
-    hi, bad_hi = _upper_end(unroll, upper, dt, pos_s, vel_s, acc_s)
-    neg_lo, bad_lo = _upper_end(unroll, lower, dt, -pos_s, -vel_s, -acc_s)
-    # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
-    hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
-        jnp.stack([hi, bad_hi, neg_lo, bad_lo]))
+    mirrored = (-pos_s, -vel_s, -acc_s)
+    if unroll:
+        hi, bad_hi = _upper_end(unroll, upper, dt, pos_s, vel_s, acc_s)
+        neg_lo, bad_lo = _upper_end(unroll, lower, dt, *mirrored)
+        # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
+        hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
+            jnp.stack([hi, bad_hi, neg_lo, bad_lo]))
+    else:
+        hi, neg_lo, bad_hi, bad_lo = _both_ends_in_one_solve(
+            upper, lower, dt, (pos_s, vel_s, acc_s), mirrored)
     lo = -neg_lo
     bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
     empty = (lo > hi) & ~bad_hi & ~bad_lo
