@@ -155,3 +155,34 @@ def test_acceptance_never_exceeds_the_tolerance():
     r_lo = np.asarray(R._residual(lower, DT, -pos, -vel, -acc, -lo))
     assert ok.sum() > 1000
     assert (r_hi[ok] <= tol).all() and (r_lo[ok] <= tol).all()
+
+
+def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
+    """The rolled loop's one solve over both sides (ranges._both_ends_in_one_solve)
+    gives the ends and flags that a rolled solve of each side gives, bit for
+    bit: the same elementwise program, over a longer array. States of a
+    2.5 Hz bang-bang rollout (where the rolled and unrolled programs part)
+    and random ones (some flagged)."""
+    from helpers import actions
+
+    from jaxsafe import ranges as R
+
+    dt = 0.4
+    limits = js.JointLimits.iiwa7(dt)
+    z = jnp.zeros((16, 7))
+    tr = jax.jit(lambda acts: js.rollout(limits, dt, z, z, z, acts))(
+        actions("bang", 3, 60, (16, 7), switch_prob=0.1))
+    rng = np.random.default_rng(7)
+    pos, vel, acc = (np.concatenate([np.asarray(x)[:-1].reshape(-1, 7),
+                                     rng.uniform(-s, s, (256, 7))])
+                     for x, s in ((tr.pos, 3.2), (tr.vel, 2.0), (tr.acc, 15.0)))
+    upper, lower = R._sides(limits, jnp.float64(dt), jnp.float64)
+    up, low, p, v, a, dt_ = R._flat_operands(pos.shape, upper, lower, pos, vel, acc,
+                                             jnp.float64(dt))
+    one = jax.jit(R._both_ends_in_one_solve)(up, low, dt_, (p, v, a), (-p, -v, -a))
+    per_side = jax.jit(R._upper_end, static_argnums=0)
+    hi, bad_hi = per_side(False, up, dt_, p, v, a)
+    neg_lo, bad_lo = per_side(False, low, dt_, -p, -v, -a)
+    assert np.asarray(bad_hi).any() and np.asarray(bad_lo).any()  # flagged states too
+    for got, want in zip(one, (hi, neg_lo, bad_hi, bad_lo)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
