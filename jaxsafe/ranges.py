@@ -817,13 +817,18 @@ def _both_ends_in_one_solve(upper: _Side, lower: _Side, dt, state, mirrored):
     """``(hi, -lo, hi flagged, lo flagged)`` from one rolled solve over both sides.
 
     The lower side's (mirrored) elements follow the upper side's, so the
-    program holds the solve once instead of twice: half the size, and half
-    the compile time (float64 4096 x 7 at 4 Hz: 3.6 s against 7.2 s rolled), with
-    the same values (bitwise, same machine). But it runs 1.25x slower (260
-    against 209 ms): XLA:CPU runs the two sides' kernels on two cores at once,
-    and one kernel over both is slower even on one core (134 against 107 ms
-    unrolled). So only the rolled loop (``unroll=False``), whose users are
-    compile-bound scans, takes it (session 23, 2-core Intel Xeon)."""
+    program holds the solve once instead of twice: half its size, with the
+    same values bit for bit (``tests/test_api.py``). Compiles measured on the
+    2-core Intel Xeon, session 23: a tiny 2-device training (the settings of
+    ``tests/test_train.py``) 114 s against 204 s; the range alone on 4096 x 7
+    reachable 4 Hz states 4.0 / 4.2 s against 6.2 / 5.6 s (float32 / float64,
+    ``benchmarks/solver_variants.py``, results ``solver_variants_cpu_s23*``),
+    running at 0.34 / 0.21x the unrolled range against 0.20 / 0.23x before
+    (noise of this size between runs). On random states in float64 it ran
+    1.25x slower (260 against 209 ms). The unrolled program keeps a solve
+    per side: there one solve over both ran 1.7x slower (128 against 75 ms,
+    4096 x 7 random float64 states), since XLA:CPU runs the two sides'
+    kernels on two cores at once."""
     cat = lambda up, low: jnp.concatenate([up, low])  # noqa: E731
     n = state[0].shape[0]
     # Materialized first: a concatenation fused into the solve is re-selected
