@@ -813,6 +813,19 @@ def _range_with_status(limits: JointLimits, dt, pos, vel, acc, unroll: bool):
     return _range_from_sides(upper, lower, dt, pos, vel, acc, unroll)
 
 
+def _ends_per_side(upper: _Side, lower: _Side, dt, state, mirrored):
+    """``(hi, -lo, hi flagged, lo flagged)`` from an unrolled solve per side
+    (``state``: ``(pos, vel, acc)``; ``mirrored``: its negation, for the lower side)."""
+    hi, bad_hi = _upper_end(True, upper, dt, *state)
+    neg_lo, bad_lo = _upper_end(True, lower, dt, *mirrored)
+    # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
+    # In this order: stacked as (hi, -lo, flags) the solve ran 1.8x slower
+    # (scratch timing, 100 to 113 against 56 ms, 4096 x 7 float64, session 23).
+    hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
+        jnp.stack([hi, bad_hi, neg_lo, bad_lo]))
+    return hi, neg_lo, bad_hi, bad_lo
+
+
 def _both_ends_in_one_solve(upper: _Side, lower: _Side, dt, state, mirrored):
     """``(hi, -lo, hi flagged, lo flagged)`` from one rolled solve over both sides.
 
@@ -857,16 +870,9 @@ def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc,
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
-    mirrored = (-pos_s, -vel_s, -acc_s)
-    if unroll:
-        hi, bad_hi = _upper_end(unroll, upper, dt, pos_s, vel_s, acc_s)
-        neg_lo, bad_lo = _upper_end(unroll, lower, dt, *mirrored)
-        # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
-        hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
-            jnp.stack([hi, bad_hi, neg_lo, bad_lo]))
-    else:
-        hi, neg_lo, bad_hi, bad_lo = _both_ends_in_one_solve(
-            upper, lower, dt, (pos_s, vel_s, acc_s), mirrored)
+    solve = _ends_per_side if unroll else _both_ends_in_one_solve
+    hi, neg_lo, bad_hi, bad_lo = solve(upper, lower, dt, (pos_s, vel_s, acc_s),
+                                       (-pos_s, -vel_s, -acc_s))
     lo = -neg_lo
     bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
     empty = (lo > hi) & ~bad_hi & ~bad_lo

@@ -29,6 +29,11 @@ def random_limits(seed: int, n: int, dt: float, jerk_factor=(0.2, 1.0)) -> js.Jo
                           acc_min=amin, acc_max=amax, jerk_min=jmin, jerk_max=jmax)
 
 
+def joint_limits(limits: js.JointLimits, j: int) -> dict:
+    """Joint ``j``'s limits as the exact oracle takes them (a dict of floats)."""
+    return {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+
+
 def actions(mode: str, seed: int, steps: int, shape: tuple[int, ...], switch_prob: float = 0.1):
     """Action sequences in [-1, 1]: ``random``, ``bang`` (+-1, random switches), ``const``."""
     key = jax.random.PRNGKey(seed)

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import FREQUENCIES, actions, random_limits, reference_violations
+from helpers import FREQUENCIES, actions, joint_limits, random_limits, reference_violations
 from oracle import exact_range
 
 import jaxsafe as js
@@ -177,7 +177,7 @@ def test_range_from_an_off_distribution_ok_state_is_never_wider_than_exact():
         arr[j] = value
     lo, hi, status = (np.asarray(x)[j] for x in
                       js.safe_acceleration_range_with_status(limits, dt, *state))
-    lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+    lim = joint_limits(limits, j)
     exact_lo, exact_hi = exact_range(lim, dt, p, v, a, tol=ORACLE_TOL)
     if status != js.Status.OK or not exact_lo < exact_hi:  # the premise, not the defect
         raise RuntimeError(f"premise changed: status {status}, exact [{exact_lo}, {exact_hi}]")
@@ -222,7 +222,7 @@ def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
     assert len(picked) == NARROW_STATES, f"premise: only {len(picked)} narrow states"
     nxt = []  # the states each end of each picked range leads to
     for t, b, j in picked:
-        lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+        lim = joint_limits(limits, j)
         exact_lo, exact_hi = exact_range(lim, dt, p[t, b, j], v[t, b, j], a[t, b, j],
                                          tol=ORACLE_TOL)
         slack = 10 * ORACLE_TOL * span_a[j]  # the oracle's ends are outer bounds
@@ -230,9 +230,9 @@ def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
         for end in (lo[t, b, j], hi[t, b, j]):
             p1, v1 = (float(x) for x in js.step(p[t, b, j], v[t, b, j], a[t, b, j], end, dt))
             nxt.append((j, p1, v1, float(end)))
-    js_, p1, v1, a1 = (np.array(c) for c in zip(*nxt))
-    sel = lambda x: np.asarray(x)[js_]  # noqa: E731  each state's own joint's limits
-    one = js.JointLimits(**{k: sel(val) for k, val in vars(limits).items()})
+    joints, p1, v1, a1 = (np.array(c) for c in zip(*nxt))
+    # Each next state with its own joint's limits.
+    one = js.JointLimits(**{k: np.asarray(val)[joints] for k, val in vars(limits).items()})
     lo1, hi1, status1 = (np.asarray(x) for x in
                          js.safe_acceleration_range_with_status(one, dt, p1, v1, a1,
                                                                    unroll=False))

@@ -3,6 +3,7 @@ from rest (the full per-frequency table is benchmarks/tightness.py)."""
 
 import numpy as np
 import pytest
+from helpers import joint_limits
 from oracle import exact_range
 
 import jaxsafe as js
@@ -21,7 +22,7 @@ def test_never_wider_than_exact_on_rollout_states(freq):
     for t in rng.integers(1, acts.shape[0], 4):
         j = int(rng.integers(0, 7))
         p, v, a = (float(x[t, 0, j]) for x in (tr.pos, tr.vel, tr.acc))
-        lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+        lim = joint_limits(limits, j)
         lo_x, hi_x = exact_range(lim, dt, p, v, a)
         lo, hi = float(tr.acc_lo[t, 0, j]), float(tr.acc_hi[t, 0, j])
         assert hi <= hi_x + OUTSIDE_TOL and lo >= lo_x - OUTSIDE_TOL
@@ -34,7 +35,7 @@ def test_exact_from_rest(freq):
     z = np.zeros(7)
     lo, hi = js.safe_acceleration_range(limits, dt, z, z, z)
     for j in (0, 3, 6):
-        lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
+        lim = joint_limits(limits, j)
         lo_x, hi_x = exact_range(lim, dt, 0.0, 0.0, 0.0)
         assert (float(hi[j]) - float(lo[j])) / (hi_x - lo_x) >= 0.999
 
