@@ -52,7 +52,6 @@ from jaxsafe.limits import JointLimits
 from jaxsafe.ranges import (
     FEASIBILITY_TOL,
     Status,
-    _bracket,
     _check_inputs,
     _float_dtype,
     _range_from_sides,
@@ -64,8 +63,45 @@ from jaxsafe.ranges import (
 __all__ = ["lookahead_acceleration_range", "lookahead_acceleration_range_with_status",
            "LOOKAHEAD_ITERATIONS", "WIDTH_MARGIN"]
 
-# Bracketing iterations per end (bisection and Illinois steps alternate, as in
-# the base solver). The residual is smooth where the next range's width closes,
+def _bracket(g, xl, gl, xh, gh, iterations: int, unroll: bool):
+    """Accepted end of ``[xl, xh]`` after ``iterations`` bracketing steps.
+
+    (The base range's search until session 24; its residual has one part,
+    so the base range's :func:`jaxsafe.ranges._illinois_on_parts` would not
+    help it.)
+
+    ``g`` is accepted where ``<= 0``; the invariant ``gl <= 0 < gh`` (values of
+    ``g`` at the ends, or any such pair for a dummy bracket) is kept, so the
+    returned ``xl`` is always an accepted point or the given start. A
+    bisection and an Illinois step (regula falsi) alternate: the bracket at
+    least halves every two iterations even where ``g`` is flat or kinked, and
+    shrinks superlinearly where it is smooth. ``iterations`` is even.
+    """
+
+    def iterate(carry, secant_step: bool):
+        xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
+        if secant_step:  # Illinois (regula falsi)
+            x = jnp.clip(xh - gh * (xh - xl) / (gh - gl), xl, xh)
+        else:
+            x = 0.5 * (xl + xh)
+        gx = g(x)
+        ok = gx <= 0
+        # Illinois: halve the weight of an end that was kept twice in a row.
+        gh_new = jnp.where(ok & (last == 1), gh / 2.0, gh)
+        gl_new = jnp.where(~ok & (last == -1), gl / 2.0, gl)
+        return (jnp.where(ok, x, xl), jnp.where(ok, gx, gl_new),
+                jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
+                jnp.where(ok, 1, -1).astype(jnp.int32))
+
+    def body(_, carry):
+        return iterate(iterate(carry, secant_step=False), secant_step=True)
+
+    carry = (xl, gl, xh, gh, jnp.zeros(jnp.shape(xl), jnp.int32))
+    return jax.lax.fori_loop(0, iterations // 2, body, carry, unroll=unroll)[0]
+
+
+# Bracketing iterations per end (:func:`_bracket`: bisection and Illinois steps
+# alternate). The residual is smooth where the next range's width closes,
 # so 12 leave each end well inside the base solver's own convergence
 # (benchmarks/tightness.py measures the result).
 LOOKAHEAD_ITERATIONS = 12

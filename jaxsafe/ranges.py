@@ -46,11 +46,18 @@ unattainable, the upper side's ramp-down would cross ``pos_min``); the range's
 lower end there is 3.9e-5 rad/s^2 below the exact one and leads to a dead end
 (``tests/test_safety.py``, ``xfail``).
 
-Each residual is monotone in ``x``; the largest accepted ``x`` inside the jerk
-and acceleration bounds is found by a bracketing root finder that only ever
-returns an accepted point, so the guarantee does not depend on convergence
-(convergence only affects how tight the range is). Gradients use the implicit
-function theorem at the root (:func:`jax.custom_jvp`).
+The residual rises with ``x`` on almost every state; the largest accepted
+``x`` inside the jerk and acceleration bounds is found by a bracketing root
+finder (:func:`_illinois_on_parts`) that only ever returns an accepted point,
+so the guarantee does not depend on convergence (convergence only affects how
+tight the range is). Where the residual is not monotone (a step count of a
+certificate changes and its peak drops), the root found can lie above a
+rejected sliver: on 1 of 280 000 iiwa ends of random 1 Hz rollouts (none of
+280 000 at 2.5, 4 and 20 Hz), a sliver 1e-4 rad/s^2 wide, 1.6e-3 below the
+exact range's end, so safe (the exact set of safe setpoints is an interval:
+every limit at every instant is a linear constraint on the setpoints), and
+every setpoint tried in it led to a state with status OK. Gradients use the
+implicit function theorem at the root (:func:`jax.custom_jvp`).
 """
 
 from __future__ import annotations
@@ -97,17 +104,20 @@ class Status:
     NONFINITE = 8
 
 
-# Bracketing iterations of the root finder (bisection and Illinois steps
-# alternate) inside [bottom, closed-form cap]. Bisection alone guarantees 2^-12
-# of that bracket after 24; the Illinois steps converge superlinearly where
-# the residual is smooth. 24, not fewer, so that every end the solve calls a
-# root is one, and the implicit-function gradient of _upper_end_jvp is the
-# derivative of the returned point: at 12 (before session 20) 0.08 to 0.5% of
-# the ends of 1 to 10 Hz rollouts stopped 1e-9 to 5e-5 of the span short of
-# the root, the residual there smooth but still below the target;
-# at 24 none did (tests/test_grad.py; benchmarks/solver_convergence.py counts
-# them per iteration count). Converged ends need SEARCH_MARGIN (see there).
-SOLVER_ITERATIONS = 24  # even: pairs of a bisection and an Illinois step
+# Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
+# the residual's part that is largest at the rejected end) inside [start,
+# closed-form cap]. Enough that every end the solve calls a root is one, and
+# the implicit-function gradient of _upper_end_jvp is the derivative of the
+# returned point. Ends short of the root (benchmarks/solver_convergence.py,
+# 40 iterations of the same search as the reference): with 16, none by more
+# than 1e-9 of the span at 1, 2.5, 4, 10 and 20 Hz. The search before it
+# (session 24) alternated a bisection with an Illinois step on the whole
+# residual and needed 24 iterations for that, and even then left 23 to 111 of
+# 280 000 iiwa ends per frequency more than 1e-12 short (a C prototype on
+# throughput.reachable_states; it also counted its kinks: a flat interval
+# peak dominating at the accepted end, a steep certificate peak at the
+# rejected end, on which a secant through their maximum crawls).
+SOLVER_ITERATIONS = 16
 
 # The iterations are unrolled, so that XLA can fuse each side's whole solve
 # (closed-form cap, residuals, bracketing) into one elementwise kernel with no
@@ -454,17 +464,37 @@ def _certificate_tail(side: _Side, dt, pos, vel, acc):
     return jnp.minimum(pos_next, vel_next)
 
 
-def _residual(side: _Side, dt, pos, vel, acc, x):
-    """Worst upper-limit violation of candidate ``x``, as a fraction of the span."""
+def _residual_parts(side: _Side, dt, pos, vel, acc, x):
+    """The four parts of :func:`_residual` (each a fraction of its span).
+
+    ``(interval velocity, certificate velocity, interval position,
+    certificate position)``: each is a peak minus its limit over the span,
+    -1 for the position parts of a continuous joint. Each part is smooth
+    where its own certificate's step counts do not change; their maximum,
+    the residual, has a kink wherever the largest part changes, which is
+    where a secant through the maximum crawls (:func:`_illinois_on_parts`).
+    """
     ext = interval_extrema(pos, vel, acc, x, dt)
     pos1, vel1 = step(pos, vel, acc, x, dt)
-    v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, pos1, vel1, x))
+    v_cert = _velocity_certificate_peak(side, dt, pos1, vel1, x)
     p_cert = jnp.minimum(_position_certificate_peak(side, dt, pos1, vel1, x),
                          _return_certificate_peak(side, dt, pos1, vel1, x))
-    p_peak = jnp.maximum(ext.pos_max, p_cert)
-    r_vel = (v_peak - side.v_lim) / side.v_scale
-    r_pos = jnp.where(side.p_finite, (p_peak - side.p_lim) / side.p_scale, -1.0)
-    return jnp.maximum(r_vel, r_pos)
+
+    def of_pos(peak):
+        return jnp.where(side.p_finite, (peak - side.p_lim) / side.p_scale, -1.0)
+
+    return ((ext.vel_max - side.v_lim) / side.v_scale, (v_cert - side.v_lim) / side.v_scale,
+            of_pos(ext.pos_max), of_pos(p_cert))
+
+
+def _residual(side: _Side, dt, pos, vel, acc, x):
+    """Worst upper-limit violation of candidate ``x``, as a fraction of the span.
+
+    The maximum of :func:`_residual_parts` (subtraction and division by a
+    positive span round monotonically, so it is the same number as the
+    violation of the larger peak)."""
+    v_ext, v_cert, p_ext, p_cert = _residual_parts(side, dt, pos, vel, acc, x)
+    return jnp.maximum(jnp.maximum(v_ext, v_cert), jnp.maximum(p_ext, p_cert))
 
 
 def _bounds(side: _Side, acc):
@@ -584,51 +614,61 @@ def _solve_blockwise_jvp(interpret, primals, tangents):
     return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL), primals, tangents)
 
 
-def _bracket(g, xl, gl, xh, gh, iterations: int, unroll: bool):
-    """Accepted end of ``[xl, xh]`` after ``iterations`` bracketing steps.
+def _illinois_on_parts(parts, xl, cl, xh, ch, iterations: int, unroll: bool):
+    """Accepted end of ``[xl, xh]`` after ``iterations`` Illinois steps.
 
-    ``g`` is accepted where ``<= 0``; the invariant ``gl <= 0 < gh`` (values of
-    ``g`` at the ends, or any such pair for a dummy bracket) is kept, so the
-    returned ``xl`` is always an accepted point or the given start. A
-    bisection and an Illinois step (regula falsi) alternate: the bracket at
-    least halves every two iterations even where ``g`` is flat or kinked, and
-    shrinks superlinearly where it is smooth. ``iterations`` is even.
+    ``parts(x)`` returns a tuple of arrays whose maximum ``g(x)`` is accepted
+    where ``<= 0``; ``cl`` and ``ch`` are those parts at the ends, and the
+    invariant ``max(cl) <= 0 < max(ch)`` is kept, so the returned ``xl`` is
+    always an accepted point or the given start. Each step is a regula falsi
+    step on the one part that is largest at ``xh`` (the rejected end): near
+    the root that part is the one that crosses zero, and it is smooth there,
+    so the steps converge superlinearly even where the maximum has a kink
+    between the ends (a flat part that dominates at ``xl``, a steep one at
+    ``xh``: a secant through the maximum crawls along the flat part).
+    Illinois: an end kept twice in a row has its parts halved. A secant that
+    is not finite (a part infinite at ``xh``) falls back to the midpoint.
     """
 
-    def iterate(carry, secant_step: bool):
-        xl, gl, xh, gh, last = carry  # invariant: gl <= 0 < gh
-        if secant_step:  # Illinois (regula falsi)
-            x = jnp.clip(xh - gh * (xh - xl) / (gh - gl), xl, xh)
-        else:
-            x = 0.5 * (xl + xh)
-        gx = g(x)
-        ok = gx <= 0
-        # Illinois: halve the weight of an end that was kept twice in a row.
-        gh_new = jnp.where(ok & (last == 1), gh / 2.0, gh)
-        gl_new = jnp.where(~ok & (last == -1), gl / 2.0, gl)
-        return (jnp.where(ok, x, xl), jnp.where(ok, gx, gl_new),
-                jnp.where(ok, xh, x), jnp.where(ok, gh_new, gx),
-                jnp.where(ok, 1, -1).astype(jnp.int32))
+    def largest_at_high(cl, ch):
+        high, low = ch[0], cl[0]
+        for h, lo_ in zip(ch[1:], cl[1:]):
+            take = h > high
+            high, low = jnp.where(take, h, high), jnp.where(take, lo_, low)
+        return high, low
 
     def body(_, carry):
-        return iterate(iterate(carry, secant_step=False), secant_step=True)
+        xl, cl, xh, ch, last = carry  # invariant: max(cl) <= 0 < max(ch)
+        high, low = largest_at_high(cl, ch)
+        secant = xh - high * (xh - xl) / (high - low)
+        x = jnp.clip(jnp.where(jnp.isfinite(secant), secant, 0.5 * (xl + xh)), xl, xh)
+        cx = parts(x)
+        gx = functools.reduce(jnp.maximum, cx)
+        ok = gx <= 0
+        keep_h = ok & (last == 1)  # xh kept twice: halve its parts
+        keep_l = ~ok & (last == -1)
+        cl = tuple(jnp.where(ok, c, jnp.where(keep_l, v / 2.0, v)) for c, v in zip(cx, cl))
+        ch = tuple(jnp.where(ok, jnp.where(keep_h, v / 2.0, v), c) for c, v in zip(cx, ch))
+        return (jnp.where(ok, x, xl), cl, jnp.where(ok, xh, x), ch,
+                jnp.where(ok, 1, -1).astype(jnp.int32))
 
-    carry = (xl, gl, xh, gh, jnp.zeros(jnp.shape(xl), jnp.int32))
-    return jax.lax.fori_loop(0, iterations // 2, body, carry, unroll=unroll)[0]
+    carry = (xl, tuple(cl), xh, tuple(ch), jnp.zeros(jnp.shape(xl), jnp.int32))
+    return jax.lax.fori_loop(0, iterations, body, carry, unroll=unroll)[0]
 
 
 def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled
     (:data:`SOLVER_UNROLL` for XLA; never inside the Pallas kernel, whose
     Triton lowering keeps a loop and its carry in registers anyway)."""
-    if SOLVER_ITERATIONS % 2:
-        raise ValueError(f"SOLVER_ITERATIONS must be even, got {SOLVER_ITERATIONS}")
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
     flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
     bottom, top, cap = _search_bounds(side, dt, pos, vel, acc)
 
-    def r(x):
-        return _residual(side, dt, pos, vel, acc, x)
+    def parts(x):
+        return _residual_parts(side, dt, pos, vel, acc, x)
+
+    def r_of(p):
+        return functools.reduce(jnp.maximum, p)
 
     # Accepted: residual <= max(tol / 2, residual of the certificate's own next
     # setpoint); flagged: the bottom's residual > flag_tol. A setpoint accepted at
@@ -637,9 +677,11 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # could leave no setpoint that both sides accept. This part of the level
     # never exceeds tol, and grows only by that rounding, never by a choice of
     # setpoint.
-    r_bot = r(bottom)
+    p_bot = parts(bottom)
+    r_bot = r_of(p_bot)
     tail = _clipped_tail(side, dt, pos, vel, acc)
-    r_tail = r(tail)
+    p_tail = parts(tail)
+    r_tail = r_of(p_tail)
     # A state already past tol / 2 (inside the float32 margin band, e.g. at
     # rest between the tightened and the true limit, or rounded into it) but
     # not flagged: accept what is no worse than the certificate tail or the
@@ -654,10 +696,11 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # it returns itself (top, cap or root) has a residual <= target.
     target = level - SEARCH_MARGIN * tol
 
-    def g(x):  # returned by the search where g <= 0
-        return r(x) - target
+    def g_parts(x):  # returned by the search where their maximum is <= 0
+        return tuple(p - target for p in parts(x))
 
-    r_cap = r(cap)
+    p_cap = parts(cap)
+    r_cap = r_of(p_cap)
     g_cap = r_cap - target
 
     # The bracket starts at the certificate tail where it is accepted (as it
@@ -670,9 +713,10 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # Where the ends decide (cap below the target, or the start not), the
     # iterations run on a dummy bracket; they can only move xl to points below it.
     bracketed = (g0 <= 0) & (g_cap > 0)
-    gl0 = jnp.where(bracketed, g0, -1.0)
-    gh0 = jnp.where(bracketed, g_cap, 1.0)
-    xl = _bracket(g, x0, gl0, cap, gh0, SOLVER_ITERATIONS, unroll)
+    cl0 = tuple(jnp.where(bracketed, jnp.where(from_tail, t, b) - target, -1.0)
+                for t, b in zip(p_tail, p_bot))
+    ch0 = tuple(jnp.where(bracketed, c - target, 1.0) for c in p_cap)
+    xl = _illinois_on_parts(g_parts, x0, cl0, cap, ch0, SOLVER_ITERATIONS, unroll)
     # Case 1: the jerk/acceleration top itself is below the target; a cap
     # below the top that is, is a root of the residual (case 0, implicit
     # gradient). Flag only beyond tol past the untightened limits

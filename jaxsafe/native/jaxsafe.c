@@ -11,7 +11,7 @@
 #include <math.h>
 
 /* Solver constants of jaxsafe/ranges.py (float64), see the comments there. */
-#define JS_SOLVER_ITERATIONS 24
+#define JS_SOLVER_ITERATIONS 16
 #define JS_BRAKE_SCALE_ITERATIONS 40
 #define JS_FEASIBILITY_TOL 1.4210854715202004e-14
 #define JS_SEARCH_MARGIN 0.25
@@ -357,7 +357,7 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
  * x >= -brake (brake > 0), given a bound v_peak on its velocity: at most
  * max(v_peak, 0) per second while the setpoint ramps from x down to -brake (at
  * most (x + brake) / j_dn + 1 intervals), then v^2 / (2 brake) on the floor.
- * (js_residual and js_top_is_clear.) */
+ * (js_top_is_clear.) */
 static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, double pos1,
                                             double v_peak, double x) {
     double b = s->brake, v = js_max(v_peak, 0.0);
@@ -366,41 +366,36 @@ static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, do
 
 /* The margin, as a fraction of a limit's span, by which a closed-form upper
  * bound must clear what it is compared with before the C path relies on it
- * (js_residual, js_top_is_clear). The bounds are exact in real arithmetic;
+ * (js_top_is_clear). The bounds are exact in real arithmetic;
  * the margin covers their rounding and that of the exact peaks they bound
  * (each about 1e-15 of the span), a million times over. */
 #define JS_CLEAR_MARGIN 1e-9
 
-/* ranges._residual, evaluated lazily with the same result: the position part
- * is max(interval peak, min(position certificate peak, return certificate
- * peak)) and matters only where it exceeds the velocity part, so
- * - where an upper bound on the position certificate's peak
- *   (js_position_peak_bound, valid for x >= -brake) keeps the position part
- *   JS_CLEAR_MARGIN below the velocity part, neither certificate is evaluated;
- * - else, where the interval and the position certificate alone keep it at or
- *   below the velocity part, the return certificate is not evaluated (it can
- *   only lower the minimum; subtraction and division round monotonically, so
- *   this comparison is exact).
- * Measured on throughput.reachable_states: 28% less time per joint at 20 Hz,
- * 32% at 10 Hz, 27% at 4 Hz; results bit for bit the same (tests/c/residual_check.c). */
-static double js_residual(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
-                          double x) {
+/* ranges._residual_parts: (interval velocity, certificate velocity, interval
+ * position, certificate position), each a peak minus its limit over the span
+ * (-1 for the position parts of a continuous joint); returns their maximum,
+ * ranges._residual (subtraction and division by a positive span round
+ * monotonically, so it is the same double as the violation of the larger
+ * peak). The root finder needs every part at every point it keeps, so none
+ * is skipped (the lazy residual of sessions 19 to 23 skipped the position
+ * certificates where they could not change the maximum). */
+static double js_residual_parts(const jaxsafe_side *s, double dt, double pos, double vel,
+                                double acc, double x, double parts[4]) {
     double ext_pos_max, ext_vel_max, pos1, vel1;
     js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
-    double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
-    double r_vel = (v_peak - s->v_lim) / s->v_scale;
-    if (s->p_finite == 0.0) return js_max(r_vel, -1.0);
-    double b = s->brake;
-    if (b > 0 && x >= -b) {
-        double p_bound = js_position_peak_bound(s, dt, pos1, v_peak, x);
-        double r_bound = (js_max(ext_pos_max, p_bound) - s->p_lim) / s->p_scale;
-        if (r_bound + JS_CLEAR_MARGIN <= r_vel) return r_vel;
+    double v_cert = js_velocity_certificate_peak(s, dt, pos1, vel1, x);
+    parts[0] = (ext_vel_max - s->v_lim) / s->v_scale;
+    parts[1] = (v_cert - s->v_lim) / s->v_scale;
+    if (s->p_finite == 0.0) {
+        parts[2] = -1.0;
+        parts[3] = -1.0;
+    } else {
+        double p_cert = js_min(js_position_certificate_peak(s, dt, pos1, vel1, x),
+                               js_return_certificate_peak(s, dt, pos1, vel1, x));
+        parts[2] = (ext_pos_max - s->p_lim) / s->p_scale;
+        parts[3] = (p_cert - s->p_lim) / s->p_scale;
     }
-    double p_pos = js_position_certificate_peak(s, dt, pos1, vel1, x);
-    if ((js_max(ext_pos_max, p_pos) - s->p_lim) / s->p_scale <= r_vel) return r_vel;
-    double p_cert = js_min(p_pos, js_return_certificate_peak(s, dt, pos1, vel1, x));
-    double p_peak = js_max(ext_pos_max, p_cert);
-    return js_max(r_vel, (p_peak - s->p_lim) / s->p_scale);
+    return js_max(js_max(parts[0], parts[1]), js_max(parts[2], parts[3]));
 }
 
 /* ranges._accepted_upper_bound */
@@ -487,52 +482,66 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     *infeasible = 0;
     if (js_top_is_clear(s, dt, pos, vel, acc, top)) return top; /* case 1 */
     double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
-    double r_cap = js_residual(s, dt, pos, vel, acc, cap);
+    double p_cap[4], p_bot[4], p_tail[4];
+    double r_cap = js_residual_parts(s, dt, pos, vel, acc, cap, p_cap);
     /* The search target (ranges.SEARCH_MARGIN) lies in [tol / 4, 3 tol / 4]:
      * a cap at or below tol / 4 is returned whatever the level (case 1 if
      * cap == top, else case 0), and then the side is not flagged, whatever the
      * bottom's residual. */
     const double low_target = (0.5 - JS_SEARCH_MARGIN) * tol;
     if (r_cap <= low_target) return cap;
-    double r_bot = js_residual(s, dt, pos, vel, acc, bottom);
+    double r_bot = js_residual_parts(s, dt, pos, vel, acc, bottom, p_bot);
     *infeasible = r_bot > tol;
     if (*infeasible) return bottom; /* case 2 */
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
-    double r_tail = js_residual(s, dt, pos, vel, acc, tail);
+    double r_tail = js_residual_parts(s, dt, pos, vel, acc, tail, p_tail);
     /* Past tol / 2 but not flagged: accept what ties with the tail or the
      * bottom (ranges._solve explains why); search below that level. */
     double level = js_clip(js_max(r_tail, r_bot), 0.5 * tol, tol);
     double target = level - JS_SEARCH_MARGIN * tol;
     double g_cap = r_cap - target;
     if (g_cap <= 0) return cap;
-    /* Bracketing: Illinois on odd iterations, bisection on even ones, from
-     * the certificate tail where it is accepted (ranges._solve says why).
-     * An accepted start above the target is itself the end (cases 3, 4). */
+    /* ranges._illinois_on_parts, from the certificate tail where it is
+     * accepted (ranges._solve says why). An accepted start above the target
+     * is itself the end (cases 3, 4). */
     int from_tail = (r_tail <= level) && (tail > bottom) && (tail < cap);
     double x0 = from_tail ? tail : bottom;
     double g0 = (from_tail ? r_tail : r_bot) - target;
     if (g0 > 0) return x0;
-    double xl = x0, gl = g0;
-    double xh = cap, gh = g_cap;
+    double xl = x0, xh = cap, cl[4], ch[4];
+    for (int i = 0; i < 4; ++i) {
+        cl[i] = (from_tail ? p_tail[i] : p_bot[i]) - target;
+        ch[i] = p_cap[i] - target;
+    }
     int last = 0;
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
-        double x;
-        if (k % 2 == 1) {
-            x = xh - gh * (xh - xl) / (gh - gl);
-        } else {
-            x = 0.5 * (xl + xh);
+        /* Regula falsi on the part largest at xh (the first of equals). */
+        double high = ch[0], low = cl[0];
+        for (int i = 1; i < 4; ++i) {
+            if (ch[i] > high) {
+                high = ch[i];
+                low = cl[i];
+            }
         }
-        x = js_clip(x, xl, xh);
-        double gx = js_residual(s, dt, pos, vel, acc, x) - target;
+        double secant = xh - high * (xh - xl) / (high - low);
+        double x = js_clip(isfinite(secant) ? secant : 0.5 * (xl + xh), xl, xh);
+        double cx[4];
+        js_residual_parts(s, dt, pos, vel, acc, x, cx);
+        for (int i = 0; i < 4; ++i) cx[i] -= target;
+        double gx = js_max(js_max(cx[0], cx[1]), js_max(cx[2], cx[3]));
         if (gx <= 0) {
-            if (last == 1) gh = gh / 2.0;
+            for (int i = 0; i < 4; ++i) {
+                if (last == 1) ch[i] = ch[i] / 2.0; /* Illinois: xh kept twice */
+                cl[i] = cx[i];
+            }
             xl = x;
-            gl = gx;
             last = 1;
         } else {
-            if (last == -1) gl = gl / 2.0;
+            for (int i = 0; i < 4; ++i) {
+                if (last == -1) cl[i] = cl[i] / 2.0;
+                ch[i] = cx[i];
+            }
             xh = x;
-            gh = gx;
             last = -1;
         }
         /* Every later iteration stays inside [xl, xh], so from here the end

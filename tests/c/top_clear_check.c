@@ -20,7 +20,8 @@
 static int side_clear(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
                       double *r_top) {
     double top = js_min(acc + s->j_up, s->a_max);
-    *r_top = js_residual(s, dt, pos, vel, acc, top);
+    double parts[4];
+    *r_top = js_residual_parts(s, dt, pos, vel, acc, top, parts);
     return js_top_is_clear(s, dt, pos, vel, acc, top);
 }
 
