@@ -296,31 +296,79 @@ static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, do
  * (each about 1e-15 of the span), a million times over. */
 #define JS_CLEAR_MARGIN 1e-9
 
-/* ranges._residual_parts: (interval velocity, certificate velocity, interval
- * position, certificate position), each a peak minus its limit over the span
- * (-1 for the position parts of a continuous joint); returns their maximum,
- * ranges._residual (subtraction and division by a positive span round
- * monotonically, so it is the same double as the violation of the larger
- * peak). The root finder needs every part at every point it keeps, so none
- * is skipped (the lazy residual of sessions 19 to 23 skipped the position
- * certificates where they could not change the maximum). */
+/* ranges._residual_parts: (velocity, interval position, certificate
+ * position), each a peak minus its limit over the span (-1 for the position
+ * parts of a continuous joint); returns their maximum, ranges._residual.
+ * Every part evaluated. */
 static double js_residual_parts(const jaxsafe_side *s, double dt, double pos, double vel,
-                                double acc, double x, double parts[4]) {
+                                double acc, double x, double parts[3]) {
     double ext_pos_max, ext_vel_max, pos1, vel1;
     js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
-    double v_cert = js_velocity_certificate_peak(s, dt, pos1, vel1, x);
-    parts[0] = (ext_vel_max - s->v_lim) / s->v_scale;
-    parts[1] = (v_cert - s->v_lim) / s->v_scale;
+    double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
+    parts[0] = (v_peak - s->v_lim) / s->v_scale;
     if (s->p_finite == 0.0) {
+        parts[1] = -1.0;
         parts[2] = -1.0;
-        parts[3] = -1.0;
     } else {
         double p_cert = js_min(js_position_certificate_peak(s, dt, pos1, vel1, x),
                                js_return_certificate_peak(s, dt, pos1, vel1, x));
-        parts[2] = (ext_pos_max - s->p_lim) / s->p_scale;
-        parts[3] = (p_cert - s->p_lim) / s->p_scale;
+        parts[1] = (ext_pos_max - s->p_lim) / s->p_scale;
+        parts[2] = (p_cert - s->p_lim) / s->p_scale;
     }
-    return js_max(js_max(parts[0], parts[1]), js_max(parts[2], parts[3]));
+    return js_max(parts[0], js_max(parts[1], parts[2]));
+}
+
+/* ranges._first_largest */
+static inline int js_first_largest(const double c[3]) {
+    return c[2] > js_max(c[0], c[1]) ? 2 : (c[1] > c[0] ? 1 : 0);
+}
+
+/* js_residual_parts, evaluated lazily: the position parts matter only where
+ * one exceeds the velocity part, so
+ * - where an upper bound on the position certificate's peak
+ *   (js_position_peak_bound, valid for x >= -brake) keeps them
+ *   JS_CLEAR_MARGIN below the velocity part, neither certificate is evaluated;
+ * - else, where the interval and the position certificate alone keep them at
+ *   or below the velocity part, the return certificate is not evaluated (it
+ *   can only lower the minimum; subtraction and division round
+ *   monotonically, so this comparison is exact).
+ * Returns 1 where every part is evaluated (then they and *max are
+ * js_residual_parts'), 0 where the position parts are skipped: then parts[0]
+ * and *max are js_residual_parts', and parts[1] = parts[2] = -INFINITY, which
+ * changes neither the maximum nor the first largest part (each skipped part
+ * is at most the velocity part, which comes first). tests/c/residual_check.c
+ * checks all of it. Measured on throughput.reachable_states (session 11,
+ * the search of then): 28% less time per joint at 20 Hz, 32% at 10 Hz, 27%
+ * at 4 Hz. */
+static int js_residual_lazy(const jaxsafe_side *s, double dt, double pos, double vel,
+                            double acc, double x, double parts[3], double *max) {
+    double ext_pos_max, ext_vel_max, pos1, vel1;
+    js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
+    double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
+    double r_vel = (v_peak - s->v_lim) / s->v_scale;
+    parts[0] = r_vel;
+    if (s->p_finite == 0.0) {
+        parts[1] = -1.0;
+        parts[2] = -1.0;
+        *max = js_max(r_vel, -1.0);
+        return 1;
+    }
+    parts[1] = -INFINITY;
+    parts[2] = -INFINITY;
+    *max = r_vel;
+    double b = s->brake;
+    if (b > 0 && x >= -b) {
+        double p_bound = js_position_peak_bound(s, dt, pos1, v_peak, x);
+        double r_bound = (js_max(ext_pos_max, p_bound) - s->p_lim) / s->p_scale;
+        if (r_bound + JS_CLEAR_MARGIN <= r_vel) return 0;
+    }
+    double p_pos = js_position_certificate_peak(s, dt, pos1, vel1, x);
+    if ((js_max(ext_pos_max, p_pos) - s->p_lim) / s->p_scale <= r_vel) return 0;
+    double p_cert = js_min(p_pos, js_return_certificate_peak(s, dt, pos1, vel1, x));
+    parts[1] = (ext_pos_max - s->p_lim) / s->p_scale;
+    parts[2] = (p_cert - s->p_lim) / s->p_scale;
+    *max = js_max(r_vel, js_max(parts[1], parts[2]));
+    return 1;
 }
 
 /* ranges._accepted_upper_bound */
@@ -407,19 +455,19 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     *infeasible = 0;
     if (js_top_is_clear(s, dt, pos, vel, acc, top)) return top; /* case 1 */
     double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
-    double p_cap[4], p_bot[4], p_tail[4];
-    double r_cap = js_residual_parts(s, dt, pos, vel, acc, cap, p_cap);
+    double p_cap[3], p_bot[3], p_tail[3], r_cap, r_bot, r_tail;
+    js_residual_lazy(s, dt, pos, vel, acc, cap, p_cap, &r_cap);
     /* The search target (ranges.SEARCH_MARGIN) lies in [tol / 4, 3 tol / 4]:
      * a cap at or below tol / 4 is returned whatever the level (case 1 if
      * cap == top, else case 0), and then the side is not flagged, whatever the
      * bottom's residual. */
     const double low_target = (0.5 - JS_SEARCH_MARGIN) * tol;
     if (r_cap <= low_target) return cap;
-    double r_bot = js_residual_parts(s, dt, pos, vel, acc, bottom, p_bot);
+    int known_bot = js_residual_lazy(s, dt, pos, vel, acc, bottom, p_bot, &r_bot);
     *infeasible = r_bot > tol;
     if (*infeasible) return bottom; /* case 2 */
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
-    double r_tail = js_residual_parts(s, dt, pos, vel, acc, tail, p_tail);
+    int known_tail = js_residual_lazy(s, dt, pos, vel, acc, tail, p_tail, &r_tail);
     /* Past tol / 2 but not flagged: accept what ties with the tail or the
      * bottom (ranges._solve explains why); search below that level. */
     double level = js_clip(js_max(r_tail, r_bot), 0.5 * tol, tol);
@@ -433,40 +481,48 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     double x0 = from_tail ? tail : bottom;
     double g0 = (from_tail ? r_tail : r_bot) - target;
     if (g0 > 0) return x0;
-    double xl = x0, xh = cap, cl[4], ch[4];
-    for (int i = 0; i < 4; ++i) {
+    /* cl: the parts minus the target at xl. Where the lazy residual skipped
+     * the position parts there, they are evaluated once a position part is
+     * the largest at xh, and halved as often as the Illinois rule halved the
+     * velocity part (halving is exact), so every step is the JAX path's. */
+    double xl = x0, xh = cap, gh = g_cap, cl[3];
+    for (int i = 0; i < 3; ++i) {
         cl[i] = (from_tail ? p_tail[i] : p_bot[i]) - target;
-        ch[i] = p_cap[i] - target;
+        p_cap[i] -= target;
     }
-    int last = 0;
+    int part = js_first_largest(p_cap);
+    int known_l = from_tail ? known_tail : known_bot, halvings_l = 0, last = 0;
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
-        /* Regula falsi on the part largest at xh (the first of equals). */
-        double high = ch[0], low = cl[0];
-        for (int i = 1; i < 4; ++i) {
-            if (ch[i] > high) {
-                high = ch[i];
-                low = cl[i];
+        if (part > 0 && !known_l) {
+            js_residual_parts(s, dt, pos, vel, acc, xl, cl);
+            for (int i = 0; i < 3; ++i) {
+                cl[i] -= target;
+                for (int h = 0; h < halvings_l; ++h) cl[i] = cl[i] / 2.0;
             }
+            known_l = 1;
         }
-        double secant = xh - high * (xh - xl) / (high - low);
+        /* Regula falsi on the part largest at xh. */
+        double secant = xh - gh * (xh - xl) / (gh - cl[part]);
         double x = js_clip(isfinite(secant) ? secant : 0.5 * (xl + xh), xl, xh);
-        double cx[4];
-        js_residual_parts(s, dt, pos, vel, acc, x, cx);
-        for (int i = 0; i < 4; ++i) cx[i] -= target;
-        double gx = js_max(js_max(cx[0], cx[1]), js_max(cx[2], cx[3]));
+        double cx[3], gx;
+        int known_x = js_residual_lazy(s, dt, pos, vel, acc, x, cx, &gx);
+        for (int i = 0; i < 3; ++i) cx[i] -= target;
+        gx -= target;
         if (gx <= 0) {
-            for (int i = 0; i < 4; ++i) {
-                if (last == 1) ch[i] = ch[i] / 2.0; /* Illinois: xh kept twice */
-                cl[i] = cx[i];
-            }
+            if (last == 1) gh = gh / 2.0; /* Illinois: xh kept twice */
+            for (int i = 0; i < 3; ++i) cl[i] = cx[i];
             xl = x;
+            known_l = known_x;
+            halvings_l = 0;
             last = 1;
         } else {
-            for (int i = 0; i < 4; ++i) {
-                if (last == -1) cl[i] = cl[i] / 2.0;
-                ch[i] = cx[i];
+            if (last == -1) { /* xl kept twice */
+                for (int i = 0; i < 3; ++i) cl[i] = cl[i] / 2.0;
+                ++halvings_l;
             }
             xh = x;
+            gh = gx;
+            part = js_first_largest(cx);
             last = -1;
         }
         /* Every later iteration stays inside [xl, xh], so from here the end

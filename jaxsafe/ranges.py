@@ -108,16 +108,20 @@ class Status:
 # the residual's part that is largest at the rejected end) inside [start,
 # closed-form cap]. Enough that every end the solve calls a root is one, and
 # the implicit-function gradient of _upper_end_jvp is the derivative of the
-# returned point. Ends short of the root (benchmarks/solver_convergence.py,
-# 40 iterations of the same search as the reference): with 16, none by more
-# than 1e-9 of the span at 1, 2.5, 4, 10 and 20 Hz. The search before it
-# (session 24) alternated a bisection with an Illinois step on the whole
-# residual and needed 24 iterations for that, and even then left 23 to 111 of
-# 280 000 iiwa ends per frequency more than 1e-12 short (a C prototype on
-# throughput.reachable_states; it also counted its kinks: a flat interval
-# peak dominating at the accepted end, a steep certificate peak at the
-# rejected end, on which a secant through their maximum crawls).
-SOLVER_ITERATIONS = 16
+# returned point: benchmarks/solver_convergence.py (53 760 ends per
+# frequency, against 40 iterations of the same search) finds, at 14, no end
+# short of the root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and
+# 240 Hz (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more
+# than 1e-12 and 1 by more than 1e-9. The search before session 24
+# alternated a bisection with an Illinois step on the whole residual: it
+# needed 24 iterations, and still left 3 / 20 ends at 1 / 2.5 Hz more than
+# 1e-12 short (results/solver_convergence_cpu.md at 430b3c4). Throughput
+# (benchmarks/solver_variants.py, 4096 x 7 at 4 Hz, 2-core CPU, session 24,
+# two rounds alternating with the search of then; results/
+# solver_variants_cpu_s24.md and _s24_before.md): 14 of these iterations ran
+# 1.03x to 1.28x (float32) and 1.17x to 1.31x (float64) as fast as its 24,
+# and compiled in 17 to 18 s against 28 to 29 s.
+SOLVER_ITERATIONS = 14
 
 # The iterations are unrolled, so that XLA can fuse each side's whole solve
 # (closed-form cap, residuals, bracketing) into one elementwise kernel with no
@@ -465,26 +469,26 @@ def _certificate_tail(side: _Side, dt, pos, vel, acc):
 
 
 def _residual_parts(side: _Side, dt, pos, vel, acc, x):
-    """The four parts of :func:`_residual` (each a fraction of its span).
+    """The three parts of :func:`_residual` (each a fraction of its span).
 
-    ``(interval velocity, certificate velocity, interval position,
-    certificate position)``: each is a peak minus its limit over the span,
-    -1 for the position parts of a continuous joint. Each part is smooth
-    where its own certificate's step counts do not change; their maximum,
-    the residual, has a kink wherever the largest part changes, which is
-    where a secant through the maximum crawls (:func:`_illinois_on_parts`).
+    ``(velocity, interval position, certificate position)``: the peak
+    velocity over the interval and the velocity certificate, the interval's
+    peak position, and the position certificates' (the lower of the two),
+    each minus its limit over the span; -1 for the position parts of a
+    continuous joint. Each part is smooth where its certificate's step counts
+    do not change; their maximum, the residual, has a kink wherever the
+    largest part changes (:func:`_illinois_on_parts` says why that matters).
     """
     ext = interval_extrema(pos, vel, acc, x, dt)
     pos1, vel1 = step(pos, vel, acc, x, dt)
-    v_cert = _velocity_certificate_peak(side, dt, pos1, vel1, x)
+    v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, pos1, vel1, x))
     p_cert = jnp.minimum(_position_certificate_peak(side, dt, pos1, vel1, x),
                          _return_certificate_peak(side, dt, pos1, vel1, x))
 
     def of_pos(peak):
         return jnp.where(side.p_finite, (peak - side.p_lim) / side.p_scale, -1.0)
 
-    return ((ext.vel_max - side.v_lim) / side.v_scale, (v_cert - side.v_lim) / side.v_scale,
-            of_pos(ext.pos_max), of_pos(p_cert))
+    return (v_peak - side.v_lim) / side.v_scale, of_pos(ext.pos_max), of_pos(p_cert)
 
 
 def _residual(side: _Side, dt, pos, vel, acc, x):
@@ -493,8 +497,20 @@ def _residual(side: _Side, dt, pos, vel, acc, x):
     The maximum of :func:`_residual_parts` (subtraction and division by a
     positive span round monotonically, so it is the same number as the
     violation of the larger peak)."""
-    v_ext, v_cert, p_ext, p_cert = _residual_parts(side, dt, pos, vel, acc, x)
-    return jnp.maximum(jnp.maximum(v_ext, v_cert), jnp.maximum(p_ext, p_cert))
+    return _largest(_residual_parts(side, dt, pos, vel, acc, x))
+
+
+def _largest(parts):
+    """Maximum of the residual's parts."""
+    r_vel, p_ext, p_cert = parts
+    return jnp.maximum(r_vel, jnp.maximum(p_ext, p_cert))
+
+
+def _first_largest(parts):
+    """Index (int32) of the first largest of the residual's parts."""
+    r_vel, p_ext, p_cert = parts
+    return jnp.where(p_cert > jnp.maximum(r_vel, p_ext), 2,
+                     jnp.where(p_ext > r_vel, 1, 0)).astype(jnp.int32)
 
 
 def _bounds(side: _Side, acc):
@@ -614,45 +630,40 @@ def _solve_blockwise_jvp(interpret, primals, tangents):
     return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL), primals, tangents)
 
 
-def _illinois_on_parts(parts, xl, cl, xh, ch, iterations: int, unroll: bool):
+def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: bool):
     """Accepted end of ``[xl, xh]`` after ``iterations`` Illinois steps.
 
-    ``parts(x)`` returns a tuple of arrays whose maximum ``g(x)`` is accepted
-    where ``<= 0``; ``cl`` and ``ch`` are those parts at the ends, and the
-    invariant ``max(cl) <= 0 < max(ch)`` is kept, so the returned ``xl`` is
-    always an accepted point or the given start. Each step is a regula falsi
-    step on the one part that is largest at ``xh`` (the rejected end): near
-    the root that part is the one that crosses zero, and it is smooth there,
-    so the steps converge superlinearly even where the maximum has a kink
-    between the ends (a flat part that dominates at ``xl``, a steep one at
-    ``xh``: a secant through the maximum crawls along the flat part).
-    Illinois: an end kept twice in a row has its parts halved. A secant that
-    is not finite (a part infinite at ``xh``) falls back to the midpoint.
+    ``parts(x)`` returns the residual's parts minus the target; their maximum
+    ``g(x)`` is accepted where ``<= 0``. ``cl`` holds the parts at ``xl``,
+    ``gh = g(xh)``, ``part`` indexes the first largest part at ``xh``; the
+    invariant ``max(cl) <= 0 < gh`` is kept, so the returned ``xl`` is always
+    an accepted point or the given start. Each step is regula falsi on the
+    part that is largest at the rejected end ``xh``: through ``(xh, gh)`` and
+    that part's value at ``xl``. Near the root that part is the one crossing
+    zero, and it is smooth there, so the steps converge superlinearly even
+    where the maximum has a kink between the ends: a flat interval peak
+    dominating at ``xl`` and a steep certificate peak at ``xh``, where a
+    secant through the maximum itself crawls along the flat part.
+    Illinois: an end kept twice in a row has its values halved. A secant that
+    is not finite (an infinite certificate peak at ``xh``) falls back to the
+    midpoint.
     """
 
-    def largest_at_high(cl, ch):
-        high, low = ch[0], cl[0]
-        for h, lo_ in zip(ch[1:], cl[1:]):
-            take = h > high
-            high, low = jnp.where(take, h, high), jnp.where(take, lo_, low)
-        return high, low
-
     def body(_, carry):
-        xl, cl, xh, ch, last = carry  # invariant: max(cl) <= 0 < max(ch)
-        high, low = largest_at_high(cl, ch)
-        secant = xh - high * (xh - xl) / (high - low)
+        xl, cl, xh, gh, part, last = carry  # invariant: max(cl) <= 0 < gh
+        low = jnp.where(part == 0, cl[0], jnp.where(part == 1, cl[1], cl[2]))
+        secant = xh - gh * (xh - xl) / (gh - low)
         x = jnp.clip(jnp.where(jnp.isfinite(secant), secant, 0.5 * (xl + xh)), xl, xh)
         cx = parts(x)
-        gx = functools.reduce(jnp.maximum, cx)
+        gx = _largest(cx)
         ok = gx <= 0
-        keep_h = ok & (last == 1)  # xh kept twice: halve its parts
-        keep_l = ~ok & (last == -1)
-        cl = tuple(jnp.where(ok, c, jnp.where(keep_l, v / 2.0, v)) for c, v in zip(cx, cl))
-        ch = tuple(jnp.where(ok, jnp.where(keep_h, v / 2.0, v), c) for c, v in zip(cx, ch))
-        return (jnp.where(ok, x, xl), cl, jnp.where(ok, xh, x), ch,
-                jnp.where(ok, 1, -1).astype(jnp.int32))
+        halve_l = ~ok & (last == -1)  # xl kept twice
+        cl = tuple(jnp.where(ok, c, jnp.where(halve_l, v / 2.0, v)) for c, v in zip(cx, cl))
+        gh = jnp.where(ok, jnp.where(last == 1, gh / 2.0, gh), gx)
+        return (jnp.where(ok, x, xl), cl, jnp.where(ok, xh, x), gh,
+                jnp.where(ok, part, _first_largest(cx)), jnp.where(ok, 1, -1).astype(jnp.int32))
 
-    carry = (xl, tuple(cl), xh, tuple(ch), jnp.zeros(jnp.shape(xl), jnp.int32))
+    carry = (xl, tuple(cl), xh, gh, part, jnp.zeros(jnp.shape(xl), jnp.int32))
     return jax.lax.fori_loop(0, iterations, body, carry, unroll=unroll)[0]
 
 
@@ -667,9 +678,6 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     def parts(x):
         return _residual_parts(side, dt, pos, vel, acc, x)
 
-    def r_of(p):
-        return functools.reduce(jnp.maximum, p)
-
     # Accepted: residual <= max(tol / 2, residual of the certificate's own next
     # setpoint); flagged: the bottom's residual > flag_tol. A setpoint accepted at
     # the previous step promised this certificate tail; re-evaluated here from
@@ -678,10 +686,10 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # never exceeds tol, and grows only by that rounding, never by a choice of
     # setpoint.
     p_bot = parts(bottom)
-    r_bot = r_of(p_bot)
+    r_bot = _largest(p_bot)
     tail = _clipped_tail(side, dt, pos, vel, acc)
     p_tail = parts(tail)
-    r_tail = r_of(p_tail)
+    r_tail = _largest(p_tail)
     # A state already past tol / 2 (inside the float32 margin band, e.g. at
     # rest between the tightened and the true limit, or rounded into it) but
     # not flagged: accept what is no worse than the certificate tail or the
@@ -700,7 +708,7 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
         return tuple(p - target for p in parts(x))
 
     p_cap = parts(cap)
-    r_cap = r_of(p_cap)
+    r_cap = _largest(p_cap)
     g_cap = r_cap - target
 
     # The bracket starts at the certificate tail where it is accepted (as it
@@ -715,8 +723,9 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     bracketed = (g0 <= 0) & (g_cap > 0)
     cl0 = tuple(jnp.where(bracketed, jnp.where(from_tail, t, b) - target, -1.0)
                 for t, b in zip(p_tail, p_bot))
-    ch0 = tuple(jnp.where(bracketed, c - target, 1.0) for c in p_cap)
-    xl = _illinois_on_parts(g_parts, x0, cl0, cap, ch0, SOLVER_ITERATIONS, unroll)
+    gh0 = jnp.where(bracketed, g_cap, 1.0)
+    part0 = _first_largest(tuple(c - target for c in p_cap))
+    xl = _illinois_on_parts(g_parts, x0, cl0, cap, gh0, part0, SOLVER_ITERATIONS, unroll)
     # Case 1: the jerk/acceleration top itself is below the target; a cap
     # below the top that is, is a root of the residual (case 0, implicit
     # gradient). Flag only beyond tol past the untightened limits

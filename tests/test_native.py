@@ -303,6 +303,22 @@ def _check_program(name: str, tmp_path) -> pathlib.Path:
     return exe
 
 
+def test_lazy_residual_agrees_with_the_full_parts(reference, tmp_path):
+    # js_residual_lazy skips the position certificates where they cannot be the
+    # largest part; on a grid of setpoints over every side's [bottom, top] it
+    # must give the same maximum and velocity parts as js_residual_parts, the
+    # same position parts where it evaluates them, full position parts at most
+    # the velocity part where it skips them (so the root finder's choice of
+    # part is the same), and both shortcuts must actually be taken (else the
+    # check checks nothing; on this grid the bound decides about 40% of the
+    # setpoints, the return certificate skip 3.5%).
+    out = subprocess.run([str(_check_program("residual_check", tmp_path))],
+                         input=_records(reference), capture_output=True, check=True).stdout
+    evals, mismatches, bound, ret = np.loadtxt(out.decode().splitlines()).T
+    assert mismatches.sum() == 0
+    assert bound.sum() > 0.1 * evals.sum() and ret.sum() > 0.01 * evals.sum()
+
+
 def test_quick_top_test_only_passes_clearly_accepted_tops(reference, tmp_path):
     # js_top_is_clear returns a side's top before any residual is evaluated;
     # its bounds must hold on every state, most of all at the edge of the
