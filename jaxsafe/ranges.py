@@ -53,10 +53,12 @@ so the guarantee does not depend on convergence (convergence only affects how
 tight the range is). Where the residual is not monotone (a step count of a
 certificate changes and its peak drops), the root found can lie above a
 rejected sliver: on 1 of 280 000 iiwa ends of random 1 Hz rollouts (none of
-280 000 at 2.5, 4 and 20 Hz), a sliver 1e-4 rad/s^2 wide, 1.6e-3 below the
-exact range's end, so safe (the exact set of safe setpoints is an interval:
-every limit at every instant is a linear constraint on the setpoints), and
-every setpoint tried in it led to a state with status OK. Gradients use the
+280 000 at 2.5, 4, 10 and 20 Hz; a scratch scan of each range on 600
+setpoints), a sliver 1e-4 rad/s^2 wide, 1.6e-3 below the exact range's end,
+so safe (the exact set of safe setpoints is an interval: every limit at
+every instant is a linear constraint on the setpoints), and its setpoints
+lead to states with status OK (``tests/test_safety.py`` pins that state).
+The search before session 24 returned the lower root there. Gradients use the
 implicit function theorem at the root (:func:`jax.custom_jvp`).
 """
 

@@ -238,3 +238,43 @@ def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
                                                                    unroll=False))
     assert (status1 == js.Status.OK).all(), status1
     assert (lo1 <= hi1).all(), hi1 - lo1
+
+
+# A 1 Hz iiwa state (joint 0) of a random rollout where the residual is not
+# monotone in x (ranges' module docstring): the position certificates' part
+# rises past the acceptance level near x = -1.7845 and falls back below it by
+# -1.78425 (a certificate's step count changes), and the root finder
+# returns the root above that rejected sliver.
+NON_MONOTONE_STATE = (2.283528304559177, 0.63686315554948003, 0.98393003163016779)
+SLIVER = (-1.7845, -1.7844)  # setpoints inside the range that the residual rejects
+
+
+def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on():
+    """Where the residual is not monotone the range can hold rejected setpoints;
+    those must still be safe: the range lies inside the exact one (whose
+    setpoints form an interval), and the sliver's setpoints and both ends lead
+    to states with status OK and non-empty ranges."""
+    from jaxsafe import ranges
+
+    dt, j = 1.0, 0
+    limits = js.JointLimits.iiwa7(dt)
+    one = js.JointLimits(**{k: np.asarray(v)[j] for k, v in vars(limits).items()})
+    p, v, a = (np.float64(x) for x in NON_MONOTONE_STATE)
+    lo, hi, status = (float(x) for x in
+                      js.safe_acceleration_range_with_status(one, dt, p, v, a, unroll=False))
+    assert status == js.Status.OK
+    upper, _ = ranges._sides(one, jnp.float64(dt), jnp.float64)
+    level = 0.5 * ranges.FEASIBILITY_TOL[np.dtype(np.float64)]
+    r_sliver = [float(ranges._residual(upper, jnp.float64(dt), p, v, a, jnp.float64(x)))
+                for x in SLIVER]
+    # Premise: the sliver is rejected, and lies inside the range.
+    assert r_sliver[0] > level and lo < SLIVER[0] < SLIVER[1] < hi, (r_sliver, lo, hi)
+    exact_lo, exact_hi = exact_range(joint_limits(limits, j), dt, p, v, a, tol=ORACLE_TOL)
+    slack = 10 * ORACLE_TOL * float(one.acc_max - one.acc_min)  # outer-bound ends
+    assert exact_lo - slack <= lo <= hi <= exact_hi + slack
+    a1 = np.array([lo, *SLIVER, hi])
+    p1, v1 = js.step(p, v, a, a1, dt)
+    lo1, hi1, status1 = (np.asarray(x) for x in
+                         js.safe_acceleration_range_with_status(one, dt, p1, v1, a1,
+                                                                   unroll=False))
+    assert (status1 == js.Status.OK).all() and (lo1 <= hi1).all(), (status1, hi1 - lo1)
