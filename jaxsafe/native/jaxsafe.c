@@ -357,7 +357,7 @@ static inline double js_certificate_tail(const jaxsafe_side *s, double dt, doubl
  * x >= -brake (brake > 0), given a bound v_peak on its velocity: at most
  * max(v_peak, 0) per second while the setpoint ramps from x down to -brake (at
  * most (x + brake) / j_dn + 1 intervals), then v^2 / (2 brake) on the floor.
- * (js_top_is_clear.) */
+ * (js_residual_lazy and js_top_is_clear.) */
 static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, double pos1,
                                             double v_peak, double x) {
     double b = s->brake, v = js_max(v_peak, 0.0);
@@ -366,7 +366,7 @@ static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, do
 
 /* The margin, as a fraction of a limit's span, by which a closed-form upper
  * bound must clear what it is compared with before the C path relies on it
- * (js_top_is_clear). The bounds are exact in real arithmetic;
+ * (js_residual_lazy, js_top_is_clear). The bounds are exact in real arithmetic;
  * the margin covers their rounding and that of the exact peaks they bound
  * (each about 1e-15 of the span), a million times over. */
 #define JS_CLEAR_MARGIN 1e-9
