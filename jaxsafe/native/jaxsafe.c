@@ -371,35 +371,16 @@ static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, do
  * (each about 1e-15 of the span), a million times over. */
 #define JS_CLEAR_MARGIN 1e-9
 
-/* ranges._residual_parts: (velocity, interval position, certificate
- * position), each a peak minus its limit over the span (-1 for the position
- * parts of a continuous joint); returns their maximum, ranges._residual.
- * Every part evaluated. */
-static double js_residual_parts(const jaxsafe_side *s, double dt, double pos, double vel,
-                                double acc, double x, double parts[3]) {
-    double ext_pos_max, ext_vel_max, pos1, vel1;
-    js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
-    double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
-    parts[0] = (v_peak - s->v_lim) / s->v_scale;
-    if (s->p_finite == 0.0) {
-        parts[1] = -1.0;
-        parts[2] = -1.0;
-    } else {
-        double p_cert = js_min(js_position_certificate_peak(s, dt, pos1, vel1, x),
-                               js_return_certificate_peak(s, dt, pos1, vel1, x));
-        parts[1] = (ext_pos_max - s->p_lim) / s->p_scale;
-        parts[2] = (p_cert - s->p_lim) / s->p_scale;
-    }
-    return js_max(parts[0], js_max(parts[1], parts[2]));
-}
-
 /* ranges._first_largest */
 static inline int js_first_largest(const double c[3]) {
     return c[2] > js_max(c[0], c[1]) ? 2 : (c[1] > c[0] ? 1 : 0);
 }
 
-/* js_residual_parts, evaluated lazily: the position parts matter only where
- * one exceeds the velocity part, so
+/* ranges._residual_parts: (velocity, interval position, certificate
+ * position), each a peak minus its limit over the span (-1 for the position
+ * parts of a continuous joint), into parts; their maximum, ranges._residual,
+ * into *max. With may_skip, evaluated lazily: the position parts matter only
+ * where one exceeds the velocity part, so
  * - where an upper bound on the position certificate's peak
  *   (js_position_peak_bound, valid for x >= -brake) keeps them
  *   JS_CLEAR_MARGIN below the velocity part, neither certificate is evaluated;
@@ -407,16 +388,16 @@ static inline int js_first_largest(const double c[3]) {
  *   or below the velocity part, the return certificate is not evaluated (it
  *   can only lower the minimum; subtraction and division round
  *   monotonically, so this comparison is exact).
- * Returns 1 where every part is evaluated (then they and *max are
- * js_residual_parts'), 0 where the position parts are skipped: then parts[0]
- * and *max are js_residual_parts', and parts[1] = parts[2] = -INFINITY, which
- * changes neither the maximum nor the first largest part (each skipped part
- * is at most the velocity part, which comes first). tests/c/residual_check.c
- * checks all of it. Measured on throughput.reachable_states (session 11,
- * the search of then): 28% less time per joint at 20 Hz, 32% at 10 Hz, 27%
- * at 4 Hz. */
-static int js_residual_lazy(const jaxsafe_side *s, double dt, double pos, double vel,
-                            double acc, double x, double parts[3], double *max) {
+ * Returns 1 where every part is evaluated, 0 where the position parts are
+ * skipped: then parts[0] and *max are the full evaluation's, and parts[1] =
+ * parts[2] = -INFINITY, which changes neither the maximum nor the first
+ * largest part (each skipped part is at most the velocity part, which comes
+ * first). tests/c/residual_check.c checks all of it. Measured on
+ * throughput.reachable_states (session 11, the search of then): 28% less time
+ * per joint at 20 Hz, 32% at 10 Hz, 27% at 4 Hz. */
+static int js_residual_eval(const jaxsafe_side *s, double dt, double pos, double vel,
+                            double acc, double x, int may_skip, double parts[3],
+                            double *max) {
     double ext_pos_max, ext_vel_max, pos1, vel1;
     js_interval_max(pos, vel, acc, x, dt, &ext_pos_max, &ext_vel_max, &pos1, &vel1);
     double v_peak = js_max(ext_vel_max, js_velocity_certificate_peak(s, dt, pos1, vel1, x));
@@ -432,18 +413,32 @@ static int js_residual_lazy(const jaxsafe_side *s, double dt, double pos, double
     parts[2] = -INFINITY;
     *max = r_vel;
     double b = s->brake;
-    if (b > 0 && x >= -b) {
+    if (may_skip && b > 0 && x >= -b) {
         double p_bound = js_position_peak_bound(s, dt, pos1, v_peak, x);
         double r_bound = (js_max(ext_pos_max, p_bound) - s->p_lim) / s->p_scale;
         if (r_bound + JS_CLEAR_MARGIN <= r_vel) return 0;
     }
     double p_pos = js_position_certificate_peak(s, dt, pos1, vel1, x);
-    if ((js_max(ext_pos_max, p_pos) - s->p_lim) / s->p_scale <= r_vel) return 0;
+    if (may_skip && (js_max(ext_pos_max, p_pos) - s->p_lim) / s->p_scale <= r_vel) return 0;
     double p_cert = js_min(p_pos, js_return_certificate_peak(s, dt, pos1, vel1, x));
     parts[1] = (ext_pos_max - s->p_lim) / s->p_scale;
     parts[2] = (p_cert - s->p_lim) / s->p_scale;
     *max = js_max(r_vel, js_max(parts[1], parts[2]));
     return 1;
+}
+
+/* Every part evaluated; returns their maximum. */
+static double js_residual_parts(const jaxsafe_side *s, double dt, double pos, double vel,
+                                double acc, double x, double parts[3]) {
+    double max;
+    js_residual_eval(s, dt, pos, vel, acc, x, 0, parts, &max);
+    return max;
+}
+
+/* Lazily evaluated (js_residual_eval with may_skip). */
+static int js_residual_lazy(const jaxsafe_side *s, double dt, double pos, double vel,
+                            double acc, double x, double parts[3], double *max) {
+    return js_residual_eval(s, dt, pos, vel, acc, x, 1, parts, max);
 }
 
 /* ranges._accepted_upper_bound */
