@@ -157,6 +157,25 @@ SOLVER_UNROLL = True
 # process (ahead of time), set "pallas".
 SOLVER_KERNEL = "auto"
 
+# Vmapped calls (environments stepped by jax.vmap, 7 joints per copy): the XLA
+# program flattens the batch into the elements of one solve and compacts it
+# (:func:`_vmappable_solver`). A first pass decides every side whose end the
+# closed-form cap or the start gives; only the rest (the start accepted, the
+# cap rejected) run the root finder, gathered into chunks of COMPACT_CHUNK
+# elements (:func:`_compacted`, a loop over the chunks they fill). On
+# reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
+# 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
+# 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
+# Xeon, session 25, benchmarks/env_throughput.py): 1.83e5 against 2.42e4
+# decision steps/s at 20 Hz (compiled in 27 against 47 s); with the same
+# compaction, 8.5e4 against 2.8e4 at 4 Hz and 2.2e5 against 2.6e4 at 240 Hz.
+# Unbatched calls keep the plain program: the chunks run on one core, and on
+# 4096 x 7 float32 states the compacted solve took 18.3 against 26.6 ms at
+# 20 Hz but 41.8 against 26.2 ms at 4 Hz, and compiled slower (20 to 26
+# against 13 to 16 s), which a test suite pays in every program.
+SOLVER_COMPACT = True
+COMPACT_CHUNK = 1024  # elements per chunk: each chunk is one fused kernel
+
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
 # <= tol / 2. A state is flagged unrecoverable only when even the strongest
@@ -576,18 +595,22 @@ def _solve(side: _Side, dt, pos, vel, acc, unroll: bool):
     (XLA only).
     """
     kernel = SOLVER_KERNEL
+
+    def xla(*operands):
+        if SOLVER_COMPACT:
+            return _vmappable_solver(unroll, False)(*operands)
+        return _solve_elementwise(*operands, unroll=unroll)
+
     if kernel == "xla":
-        return _solve_elementwise(side, dt, pos, vel, acc, unroll=unroll)
+        return xla(side, dt, pos, vel, acc)
     if kernel in ("pallas", "interpret"):
         return _solve_blockwise(kernel == "interpret", side, dt, pos, vel, acc)
     if kernel != "auto":
         raise ValueError(f"SOLVER_KERNEL must be auto, xla, pallas or interpret, got {kernel!r}")
     if not _has_cuda():
-        return _solve_elementwise(side, dt, pos, vel, acc, unroll=unroll)
-    return jax.lax.platform_dependent(
-        side, dt, pos, vel, acc,
-        default=lambda *a: _solve_elementwise(*a, unroll=unroll),
-        cuda=lambda *a: _solve_blockwise(False, *a))
+        return xla(side, dt, pos, vel, acc)
+    return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
+                                      cuda=lambda *a: _solve_blockwise(False, *a))
 
 
 def _has_cuda() -> bool:
@@ -669,10 +692,121 @@ def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: boo
     return jax.lax.fori_loop(0, iterations, body, carry, unroll=unroll)[0]
 
 
-def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
+def _roots(bracket, unroll: bool):
+    """The root finder on ``bracket`` (operands of one length, see below)."""
+    side, dt, pos, vel, acc, target, xl, cl, xh, gh, part = bracket
+
+    def g_parts(x):  # returned by the search where their maximum is <= 0
+        return tuple(p - target for p in _residual_parts(side, dt, pos, vel, acc, x))
+
+    return _illinois_on_parts(g_parts, xl, cl, xh, gh, part, SOLVER_ITERATIONS, unroll)
+
+
+def _one_kernel(x):
+    """``x``, computed by XLA:CPU as one loop kernel.
+
+    A concatenation at the root does it (one padding element, behind a
+    barrier, dropped after it). With ``x`` itself at the root, XLA split the
+    solve into many kernels that recompute what they share: 9x the time
+    (93 against 10.6 ms for 28 672 float32 elements at 20 Hz, 2-core Intel
+    Xeon, session 25).
+    """
+    return jax.lax.optimization_barrier(jnp.stack([x, x]))[0]
+
+
+def _compacted(mask, operands, fn, default):
+    """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
+
+    ``fn`` is elementwise over 1-D operands of one length and returns one
+    array. The masked elements are gathered to the front and ``fn`` runs on
+    chunks of :data:`COMPACT_CHUNK` of them, in a loop whose trip count is
+    the number of chunks they fill; the results are gathered back.
+    """
+    n = mask.shape[0]
+    chunk = min(COMPACT_CHUNK, n)
+    slots = -(-n // chunk) * chunk
+    rank = jnp.cumsum(mask.astype(jnp.int32)) - 1  # position among the masked
+    count = rank[-1] + 1
+    # order[k]: the element of rank k (a search, not a scatter: XLA:CPU runs a
+    # scatter as a loop over its elements); slots past the count hold n,
+    # clipped to the last element when gathered (computed, not used).
+    order = jnp.searchsorted(rank, jnp.arange(slots, dtype=jnp.int32), side="left",
+                             method="scan_unrolled").astype(jnp.int32)
+
+    def body(c, out):
+        sel = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
+        sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
+        return jax.lax.dynamic_update_slice(out, fn(*sub), (c * chunk,))
+
+    out = jax.lax.fori_loop(0, (count + chunk - 1) // chunk, body,
+                            jnp.zeros(slots, default.dtype))
+    return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
+
+
+def _vmappable_solver(unroll: bool, compact: bool):
+    """:func:`_solve_elementwise` as a function of ``(side, dt, pos, vel, acc)``
+    whose vmap flattens the batch into its elements (the solve is
+    elementwise) and compacts (:func:`_compacted`): an environment stepped
+    by ``jax.vmap`` then computes its 7 joints' ranges in one compacted solve
+    over all copies. Unbatched, it is the plain program (``compact=False``)
+    or the compacted one (``compact=True``, what the vmap rule calls). Its
+    derivative is that of the plain program (reached only at second order:
+    the first-order tangent of an end comes from :func:`_upper_end`'s rule).
+    Made once per argument pair.
+    """
+    if (unroll, compact) in _SOLVERS:
+        return _SOLVERS[unroll, compact]
+
+    @jax.custom_jvp
+    @jax.custom_batching.custom_vmap
+    def solve(*operands):
+        if not compact:
+            return _solve_elementwise(*operands, unroll=unroll)
+        x, infeasible, case, searched = _solve_elementwise(*operands, unroll=unroll,
+                                                            iterate=False)
+        # One float per element, in one kernel: NaN where the search must run,
+        # +inf where the side is flagged (its end is the bottom). As two
+        # outputs, XLA:CPU computed the residuals they share once for each;
+        # packed as a complex number, it emitted scalar code (27 against
+        # 3 ms per side, 28 672 float32 elements).
+        m = _one_kernel(jnp.where(searched, jnp.nan, jnp.where(infeasible, jnp.inf, x)))
+        run, infeasible = jnp.isnan(m), m == jnp.inf
+        side, acc = operands[0], operands[4]
+        decided = jnp.where(infeasible, _bounds(side, acc)[0], m)
+        x = _compacted(run, operands,
+                       lambda *o: _one_kernel(_solve_elementwise(*o, unroll=unroll)[0]), decided)
+        # case is computed only where it is used (the derivative rule of
+        # _upper_end), by the program before the barrier.
+        return x, infeasible, jnp.where(run, 0, case)
+
+    @solve.def_vmap
+    def _batched(axis_size, in_batched, *args):
+        def flat(v, batched):
+            return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
+
+        outs = _vmappable_solver(unroll, True)(*jax.tree_util.tree_map(flat, args,
+                                                                        tuple(in_batched)))
+        return tuple(o.reshape(axis_size, -1) for o in outs), (True, True, True)
+
+    @solve.defjvp
+    def _jvp(primals, tangents):
+        return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=unroll), primals, tangents)
+
+    _SOLVERS[unroll, compact] = solve
+    return solve
+
+
+_SOLVERS: dict = {}
+
+
+def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool, iterate: bool = True):
     """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled
     (:data:`SOLVER_UNROLL` for XLA; never inside the Pallas kernel, whose
-    Triton lowering keeps a loop and its carry in registers anyway)."""
+    Triton lowering keeps a loop and its carry in registers anyway).
+
+    ``iterate=False`` skips the root finder and returns ``(x, infeasible,
+    case, searched)``: ``x`` is right wherever ``searched`` is False, and
+    only there (:func:`_vmappable_solver`)."""
     tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
     flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
     bottom, top, cap = _search_bounds(side, dt, pos, vel, acc)
@@ -706,9 +840,6 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     # it returns itself (top, cap or root) has a residual <= target.
     target = level - SEARCH_MARGIN * tol
 
-    def g_parts(x):  # returned by the search where their maximum is <= 0
-        return tuple(p - target for p in parts(x))
-
     p_cap = parts(cap)
     r_cap = _largest(p_cap)
     g_cap = r_cap - target
@@ -727,7 +858,6 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
                 for t, b in zip(p_tail, p_bot))
     gh0 = jnp.where(bracketed, g_cap, 1.0)
     part0 = _first_largest(tuple(c - target for c in p_cap))
-    xl = _illinois_on_parts(g_parts, x0, cl0, cap, gh0, part0, SOLVER_ITERATIONS, unroll)
     # Case 1: the jerk/acceleration top itself is below the target; a cap
     # below the top that is, is a root of the residual (case 0, implicit
     # gradient). Flag only beyond tol past the untightened limits
@@ -744,8 +874,13 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool):
     case = jnp.where(cap_ok, jnp.where(cap >= top, 1, 0),
                      jnp.where(g0 <= 0, 0, jnp.where(from_tail, 3, 4)))
     case = jnp.where(infeasible, 2, case).astype(jnp.int32)
-    x = jnp.where(cap_ok, cap, jnp.where(g0 <= 0, xl, x0))
-    x = jnp.where(case == 1, top, jnp.where(case == 2, bottom, x))
+    decided = jnp.where(case == 1, top, jnp.where(cap_ok, cap, x0))
+    decided = jnp.where(case == 2, bottom, decided)
+    searched = bracketed & ~infeasible  # the only elements whose end is a root
+    if not iterate:
+        return decided, infeasible, case, searched
+    xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), unroll)
+    x = jnp.where(searched, xl, decided)
     return x, infeasible, case
 
 
