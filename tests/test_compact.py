@@ -20,7 +20,7 @@ ATOL = 1e-9  # rad/s^2, float64 (conftest enables x64)
 
 @pytest.fixture(scope="module")
 def states():
-    """Reachable iiwa states from random rollouts, (40 * 32, 7), float64."""
+    """Reachable iiwa states from random rollouts, (41 * 32, 7), float64."""
     z = jnp.zeros((32, 7))
     acts = jax.random.uniform(jax.random.PRNGKey(0), (40, 32, 7), minval=-1, maxval=1)
     tr = jax.jit(lambda a: js.rollout(LIM, DT, z, z, z, a))(acts)
@@ -32,13 +32,13 @@ def _per_copy(p, v, a):  # one environment's 7 joints
 
 
 def test_vmapped_ranges_match_the_plain_program(states):
-    """Nested vmaps (40 x 32 copies), limits unbatched: the ends and flags of
+    """Nested vmaps (41 x 32 copies), limits unbatched: the ends and flags of
     one plain call on all the states."""
     pos, vel, acc = states
     lo, hi, status = (np.asarray(x) for x in _per_copy(pos, vel, acc))
     nested = jax.vmap(jax.vmap(_per_copy))
     vlo, vhi, vstatus = (np.asarray(x).reshape(-1, 7)
-                         for x in nested(*(x.reshape(40, 32, 7) for x in states)))
+                         for x in nested(*(x.reshape(-1, 32, 7) for x in states)))
     # the premise: some sides search (the end lies below the jerk/acceleration
     # top) and most do not
     top = np.minimum(acc + np.asarray(LIM.jerk_max) * DT, np.asarray(LIM.acc_max))
@@ -49,6 +49,7 @@ def test_vmapped_ranges_match_the_plain_program(states):
     np.testing.assert_allclose(vhi, hi, rtol=0, atol=ATOL)
 
 
+@pytest.mark.slow  # about 130 s, mostly compiling both gradient programs
 def test_vmapped_gradients_match_the_plain_program(states):
     pos, vel, acc = (jnp.asarray(x[:64]) for x in states)
 
