@@ -148,7 +148,13 @@ def main() -> None:
     parser.add_argument("--freq", type=float, default=20.0, help="decision frequency (Hz)")
     parser.add_argument("--steps", type=int, default=10, help="decision steps per timed call")
     parser.add_argument("--tag", default=None, help="results file tag (default: platform)")
+    parser.add_argument("--plain", action="store_true",
+                        help="vmapped ranges without compaction (ranges.SOLVER_COMPACT off), "
+                             "the peer of the default")
     args = parser.parse_args()
+    if args.plain:
+        from jaxsafe import ranges
+        ranges.SOLVER_COMPACT = False
     batches = [int(x) for x in args.envs.split(",")]
     tasks = list(TASKS) if args.tasks == "all" else args.tasks.split(",")
     for t in tasks:
