@@ -166,9 +166,10 @@ SOLVER_KERNEL = "auto"
 # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
 # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
 # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
-# Xeon, session 25, benchmarks/env_throughput.py): 1.83e5 against 2.42e4
-# decision steps/s at 20 Hz (compiled in 27 against 47 s); with the same
-# compaction, 8.5e4 against 2.8e4 at 4 Hz and 2.2e5 against 2.6e4 at 240 Hz.
+# Xeon, session 25, benchmarks/env_throughput.py against its --plain peer,
+# results/env_throughput_cpu_vmap_s25*.md): 1.38e5 against 2.17e4 decision
+# steps/s at 20 Hz, compiled in 33 against 62 s; scratch runs on a shared
+# machine: 8.5e4 against 2.8e4 at 4 Hz, 2.2e5 against 2.6e4 at 240 Hz.
 # Unbatched calls keep the plain program: the chunks run on one core, and on
 # 4096 x 7 float32 states the compacted solve took 18.3 against 26.6 ms at
 # 20 Hz but 41.8 against 26.2 ms at 4 Hz, and compiled slower (20 to 26
