@@ -653,7 +653,13 @@ def _solve_blockwise_jvp(interpret, primals, tangents):
     # first-order tangent of an end comes from _upper_end's rule) are those of
     # the same program in XLA, so every SOLVER_KERNEL differentiates alike.
     del interpret
-    return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=SOLVER_UNROLL), primals, tangents)
+    return _plain_jvp(SOLVER_UNROLL, primals, tangents)
+
+
+def _plain_jvp(unroll: bool, primals, tangents):
+    """The derivative of :func:`_solve_elementwise`, the rule of every other
+    form of the solve (kernel, vmapped, compacted)."""
+    return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=unroll), primals, tangents)
 
 
 def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: bool):
@@ -706,8 +712,9 @@ def _roots(bracket, unroll: bool):
 def _one_kernel(x):
     """``x``, computed by XLA:CPU as one loop kernel.
 
-    A concatenation at the root does it (one padding element, behind a
-    barrier, dropped after it). With ``x`` itself at the root, XLA split the
+    A concatenation at the root does it: ``x`` stacked twice behind a
+    barrier, one row kept (the same kernel either way; a concatenation with
+    one padding element did it too). With ``x`` itself at the root, XLA split the
     solve into many kernels that recompute what they share: 9x the time
     (93 against 10.6 ms for 28 672 float32 elements at 20 Hz, 2-core Intel
     Xeon, session 25).
@@ -789,9 +796,7 @@ def _vmappable_solver(unroll: bool, compact: bool):
                                                                         tuple(in_batched)))
         return tuple(o.reshape(axis_size, -1) for o in outs), (True, True, True)
 
-    @solve.defjvp
-    def _jvp(primals, tangents):
-        return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=unroll), primals, tangents)
+    solve.defjvp(functools.partial(_plain_jvp, unroll))
 
     _SOLVERS[unroll, compact] = solve
     return solve
