@@ -149,12 +149,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10, help="decision steps per timed call")
     parser.add_argument("--tag", default=None, help="results file tag (default: platform)")
     parser.add_argument("--plain", action="store_true",
-                        help="vmapped ranges without compaction (ranges.SOLVER_COMPACT off), "
-                             "the peer of the default")
+                        help="vmapped ranges without compaction (env config "
+                             "solver_compact false), the peer of the default")
     args = parser.parse_args()
-    if args.plain:
-        from jaxsafe import ranges
-        ranges.SOLVER_COMPACT = False
     batches = [int(x) for x in args.envs.split(",")]
     tasks = list(TASKS) if args.tasks == "all" else args.tasks.split(",")
     for t in tasks:
@@ -167,7 +164,8 @@ def main() -> None:
     rows = []
     for task in tasks:
         name, cfg = TASKS[task]
-        env = envs.make(name, freq=args.freq, **cfg)
+        env = envs.make(name, freq=args.freq, **cfg,
+                        **({"solver_compact": False} if args.plain else {}))
         substeps = env.sim.substeps if env.sim is not None else 0
         for n in batches:
             row = {"task": task, "envs": n, "freq": args.freq, "substeps": substeps,

@@ -40,40 +40,44 @@ FREQ = 4.0  # Hz, as benchmarks/throughput.py
 
 @contextlib.contextmanager
 def _variant(name: str):
-    """Temporarily switch the solver to a variant (module attributes, restored).
+    """The solver settings of a variant (a :class:`jaxsafe.Solver`), yielded.
 
-    ``default`` (as configured), ``xla`` (fused by XLA), ``loop`` (xla, the
+    ``default`` (the defaults), ``xla`` (fused by XLA), ``loop`` (xla, the
     bracketing loop not unrolled), ``unflat`` (xla, operands at their broadcast
-    shape), ``pallas`` (one Pallas kernel) and ``pallas_b<B>_w<W>`` (blocks of
-    B elements, W warps).
+    shape: ``ranges._flat_operands`` replaced, and restored), ``pallas`` (one
+    Pallas kernel) and ``pallas_b<B>_w<W>`` (blocks of B elements, W warps:
+    ``blockwise.BLOCK`` and ``NUM_WARPS``, restored).
     """
-    # The choice is read when a function is traced; jit caches its traces
-    # (ranges._range_with_status is jitted), so each switch clears them.
-    jax.clear_caches()
-    saved = (ranges.SOLVER_UNROLL, ranges._flat_operands, ranges.SOLVER_KERNEL,
-             blockwise.BLOCK, blockwise.NUM_WARPS)
+    # _flat_operands and the block settings are read when a function is
+    # traced, and jit caches its traces (ranges._range_with_status is jitted),
+    # so a variant that changes them clears the caches around it.
+    saved = (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS)
+    solver = js.Solver()
     try:
         if name in ("xla", "loop", "unflat"):
-            ranges.SOLVER_KERNEL = "xla"
+            solver = solver._replace(kernel="xla")
         if name == "loop":
-            ranges.SOLVER_UNROLL = False
+            solver = solver._replace(unroll=False)
         elif name == "unflat":
+            jax.clear_caches()
             ranges._flat_operands = lambda shape, *ops: jax.lax.optimization_barrier(
                 jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), ops))
         elif name.startswith("pallas"):
-            ranges.SOLVER_KERNEL = "pallas" if jax.default_backend() == "gpu" else "interpret"
+            solver = solver._replace(
+                kernel="pallas" if jax.default_backend() == "gpu" else "interpret")
             match = re.fullmatch(r"pallas(?:_b(\d+)_w(\d+))?", name)
             if match is None:
                 raise ValueError(f"unknown variant {name!r}")
             if match.group(1):
+                jax.clear_caches()
                 blockwise.BLOCK, blockwise.NUM_WARPS = int(match.group(1)), int(match.group(2))
         elif name not in ("default", "xla"):
             raise ValueError(f"unknown variant {name!r}")
-        yield
+        yield solver
     finally:
-        (ranges.SOLVER_UNROLL, ranges._flat_operands, ranges.SOLVER_KERNEL,
-         blockwise.BLOCK, blockwise.NUM_WARPS) = saved
-        jax.clear_caches()
+        if (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS) != saved:
+            (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS) = saved
+            jax.clear_caches()
 
 
 def _kernel_count(hlo_text: str) -> int:
@@ -87,8 +91,9 @@ def measure(name: str, states, batch: int, dtype) -> dict:
     limits = js.JointLimits.iiwa7(dt).astype(dtype)
     reps = -(-batch // len(states[0]))
     p, v, a = (jnp.asarray(np.tile(x, (reps, 1))[:batch], dtype) for x in states)
-    with _variant(name):
-        fn = jax.jit(lambda p, v, a: js.safe_acceleration_range(limits, dtype(dt), p, v, a))
+    with _variant(name) as solver:
+        fn = jax.jit(lambda p, v, a: js.safe_acceleration_range(limits, dtype(dt), p, v, a,
+                                                                solver=solver))
         start = time.perf_counter()
         compiled = fn.lower(p, v, a).compile()
         compile_s = time.perf_counter() - start

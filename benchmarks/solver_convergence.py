@@ -5,15 +5,15 @@
 For each frequency, both ends of every joint state of a random iiwa rollout
 (float64, 64 robots x 60 steps of uniform random actions; the shape of
 ``tests/test_grad.py``'s states, not its action draw) are
-solved with ``ranges.SOLVER_ITERATIONS`` set to each count, and against 40
+solved with ``jaxsafe.Solver(iterations=...)`` at each count, and against 40
 iterations. Per count it reports the ends the solve calls a root (case 0)
 whose residual is still more than 1e-9 / 1e-12 of the span below the
 search target (there the implicit-function gradient is not the derivative
 of the returned point; the target is ranges.SEARCH_MARGIN below the
 acceptance level since session 20),
 and the largest shortfall of the end against 40 iterations (rad/s^2, the
-tightness lost). The bracketing loop is rolled here (``SOLVER_UNROLL =
-False``) so that each count compiles in seconds; the values do not depend
+tightness lost). The bracketing loop is rolled here (``Solver(unroll=False)``)
+so that each count compiles in seconds; the values do not depend
 on it. Prints a table and writes
 ``benchmarks/results/solver_convergence_<tag>.md``.
 """
@@ -21,7 +21,7 @@ on it. Prints a table and writes
 from __future__ import annotations
 
 import argparse
-import contextlib
+import functools
 import pathlib
 import platform
 
@@ -40,34 +40,20 @@ GAPS = (1e-9, 1e-12)  # of the span: a converged root is within rounding of its
 # target (tol / 4 ~ 3.6e-15 since session 20; tol / 2 before)
 
 
-@contextlib.contextmanager
-def _solver(**settings):
-    """Set ``ranges.SOLVER_<NAME>`` for each ``name=value``, restored on exit."""
-    names = [f"SOLVER_{k.upper()}" for k in settings]
-    saved = [getattr(ranges, n) for n in names]
-    for n, value in zip(names, settings.values()):
-        setattr(ranges, n, value)
-    try:
-        yield
-    finally:
-        for n, value in zip(names, saved):
-            setattr(ranges, n, value)
-
-
 def rollout_states(freq: float, steps: int = 60, batch: int = 64, seed: int = 3):
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt)
     z = jnp.zeros((batch, 7))
     acts = jax.random.uniform(jax.random.PRNGKey(seed), (steps, batch, 7), minval=-1, maxval=1)
-    # Rolled out with the loop rolled: unrolled, the solve inside a scan took
-    # many minutes to compile here (session 21; solver_variants_cpu_partial.md).
-    with _solver(unroll=False):
-        tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(acts)
+    # Rolled out with the loop rolled (rollout's default range): unrolled, the
+    # solve inside a scan took many minutes to compile here (session 21;
+    # solver_variants_cpu_partial.md).
+    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(acts)
     flat = lambda x: x[:-1].reshape(-1, 7)
     return limits, dt, flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
 
-def _ends(limits, dt, p, v, a):
+def _ends(solver, limits, dt, p, v, a):
     """``(x, residual, case)`` of both sides' solves, concatenated."""
     upper, lower = ranges._sides(limits, dt, p.dtype)
     upper, lower, p_, v_, a_, dt_ = ranges._flat_operands(
@@ -75,15 +61,14 @@ def _ends(limits, dt, p, v, a):
     out = []
     for side, sign in ((lower, -1.0), (upper, 1.0)):
         state = (sign * p_, sign * v_, sign * a_)
-        x, _, case = ranges._solve(side, dt_, *state, ranges.SOLVER_UNROLL)
+        x, _, case = ranges._solve(side, dt_, *state, solver)
         out.append((x, ranges._residual(side, dt_, *state, x), case))
     return [jnp.concatenate([o[k] for o in out]) for k in range(3)]
 
 
 def solve_with(iterations: int, states):
-    with _solver(iterations=iterations, unroll=False, kernel="xla"):
-        # a fresh function: jit would reuse a program traced at another count
-        return [np.asarray(e) for e in jax.jit(lambda *s: _ends(*s))(*states)]
+    solver = js.Solver(iterations=iterations, unroll=False, kernel="xla")
+    return [np.asarray(e) for e in jax.jit(functools.partial(_ends, solver))(*states)]
 
 
 def main(argv=None) -> int:

@@ -2,14 +2,13 @@
 
 ``python benchmarks/solver_variants.py [--variants 12:1,24:1,24:0] [--rounds 5] [--tag cpu]``
 
-A variant ``N:U`` sets ``ranges.SOLVER_ITERATIONS = N`` and
-``ranges.SOLVER_UNROLL`` from ``U``: 0 a rolled loop, 1 fully unrolled, and
-k >= 2 a loop whose body is k iteration pairs (partial unrolling). The
-process column is each variant's whole process, reachable-state rollout
-(the solve compiled inside a ``lax.scan``, as in training) included. Each
-variant runs in its own fresh process: the public range is jitted inside
-the library, so one process would reuse the program traced for the first
-variant. In each, the jitted range on
+A variant ``N:U`` is ``jaxsafe.Solver(iterations=N, unroll=U')``, with ``U'``
+from ``U``: 0 a rolled loop, 1 fully unrolled, and k >= 2 a loop whose body
+is k iterations (partial unrolling). The process column is each variant's
+whole process, the reachable-state rollout (the solve compiled inside a
+``lax.scan`` with the default settings, as in training) included; each
+variant runs in its own fresh process, so that none reuses another's
+compilation caches. In each, the jitted range on
 4096 x 7 reachable 4 Hz iiwa states (``throughput.reachable_states``) is
 compiled in float32 and float64 and then timed ``--rounds`` times (each at
 least ``throughput.MIN_SECONDS``); the best round is reported, since this
@@ -42,16 +41,15 @@ def measure(iterations: int, unroll: bool | int, rounds: int) -> dict:
     import numpy as np
 
     import jaxsafe as js
-    from jaxsafe import ranges
 
-    ranges.SOLVER_ITERATIONS, ranges.SOLVER_UNROLL = iterations, unroll
+    solver = js.Solver(iterations=iterations, unroll=unroll)
     states = tp.reachable_states(FREQ, BATCH)
     out = {"iterations": iterations, "unroll": unroll, "machine": tp.machine()}
     for dtype in (np.float32, np.float64):
         limits = js.JointLimits.iiwa7(1.0 / FREQ).astype(dtype)
         p, v, a = (jnp.asarray(x, dtype) for x in states)
         fn = jax.jit(lambda p, v, a, lim=limits, d=dtype: js.safe_acceleration_range(
-            lim, d(1.0 / FREQ), p, v, a))
+            lim, d(1.0 / FREQ), p, v, a, solver=solver))
         start = time.perf_counter()
         jax.block_until_ready(fn(p, v, a))
         name = np.dtype(dtype).name
@@ -63,14 +61,14 @@ def measure(iterations: int, unroll: bool | int, rounds: int) -> dict:
 
 def _unroll(u: int):
     """``U`` of a variant: 0 a rolled loop, 1 fully unrolled, k >= 2 a loop
-    whose body is k iteration pairs (``lax.fori_loop(unroll=k)``)."""
+    whose body is k iterations (``lax.fori_loop(unroll=k)``)."""
     return {0: False, 1: True}.get(u, u)
 
 
 def _unroll_name(unroll) -> str:
     if unroll is True or unroll is False:
         return "yes" if unroll else "no"
-    return f"{unroll} pairs per trip"
+    return f"{unroll} per trip"
 
 
 def main(argv=None) -> int:

@@ -83,7 +83,7 @@ def _constants() -> str:
     tol = ranges.FEASIBILITY_TOL[np.dtype(np.float64)]
     return "\n".join([
         "/* Solver constants of jaxsafe/ranges.py (float64), see the comments there. */",
-        f"#define JS_SOLVER_ITERATIONS {int(ranges.SOLVER_ITERATIONS)}",
+        f"#define JS_SOLVER_ITERATIONS {int(ranges.DEFAULT_SOLVER.iterations)}",
         f"#define JS_BRAKE_SCALE_ITERATIONS {int(ranges.BRAKE_SCALE_ITERATIONS)}",
         f"#define JS_FEASIBILITY_TOL {float(tol)!r}",
         f"#define JS_SEARCH_MARGIN {float(ranges.SEARCH_MARGIN)!r}",

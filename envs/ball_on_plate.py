@@ -113,7 +113,7 @@ def default_config() -> dict[str, Any]:
     """Config fields and defaults (see the module docstring for their meaning).
 
     ``freq`` (Hz), ``episode_seconds`` (s), ``action_mode``, ``jerk_factor``,
-    ``soft_threshold``, ``physics_dt`` (s), ``solver_unroll`` as in
+    ``soft_threshold``, ``physics_dt`` (s), ``solver_unroll``, ``solver_compact`` as in
     :mod:`envs.velocity_max`;
     ``variant`` in ``VARIANTS``; ``backend`` only ``"mjx"``;
     ``reference_amplitude`` (rad), ``reference_freq`` (Hz, ``(lo, hi)``),
@@ -131,6 +131,7 @@ def default_config() -> dict[str, Any]:
         "soft_threshold": 0.5,
         "physics_dt": 1.0 / 240.0,
         "solver_unroll": True,
+        "solver_compact": True,
         "reference_amplitude": 0.1,
         "reference_freq": (0.1, 0.4),
         "tracking_tolerance": 0.25,
@@ -184,6 +185,8 @@ class BallOnPlate(Env):
         self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
         self.solver_unroll = cfgmod.check_bool(cfg, "solver_unroll")
+        self.solver = js.Solver(unroll=self.solver_unroll,
+                                compact=cfgmod.check_bool(cfg, "solver_compact"))
         self.reference_amplitude = cfgmod.check_positive(cfg, "reference_amplitude")
         fr = cfg["reference_freq"]
         if (not isinstance(fr, (tuple, list)) or len(fr) != 2
@@ -240,7 +243,7 @@ class BallOnPlate(Env):
             jnp.asarray([1, 0, 0, 0], data.qpos.dtype))
         data = self.sim.forward(data.replace(qpos=qpos))
         lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode,
-                                      unroll=self.solver_unroll)
+                                      solver=self.solver)
         bs = BallState(setpoint, lo, hi, status, jnp.int32(0), data, ref, start,
                        jnp.float32(0.0))
         zero = jnp.float32(0.0)
@@ -280,7 +283,7 @@ class BallOnPlate(Env):
         r = shaped_reward(self.action_mode, report._replace(velocity=base), soft)
 
         lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode,
-                                      unroll=self.solver_unroll)
+                                      solver=self.solver)
         new = bs._replace(setpoint=new_sp, acc_lo=lo, acc_hi=hi, status=status, step=step,
                           physics=data, failed=failed)
         metrics = {"velocity": report.velocity, "violation": report.violation,

@@ -100,17 +100,17 @@ def normalized(x, lo, hi):
 
 
 def action_range(limits: js.JointLimits, dt, state: SetpointState, mode: str, *,
-                 unroll: bool):
+                 solver: js.Solver):
     """``(acc_lo, acc_hi, status)``: where the next setpoint may lie in ``mode``.
 
     ``mode`` is a Python string (static). ``status`` is jaxsafe's per-joint
-    status in ``"safe"`` mode and zeros otherwise. ``unroll``: the safe
-    range's solver loop unrolled (``jaxsafe.safe_acceleration_range_with_status``);
-    the environments' ``solver_unroll`` config field.
+    status in ``"safe"`` mode and zeros otherwise. ``solver``: how the safe
+    range's root finder runs (:class:`jaxsafe.Solver`; the environments'
+    ``solver_unroll`` and ``solver_compact`` config fields).
     """
     if mode == "safe":
         return js.safe_acceleration_range_with_status(limits, dt, state.pos, state.vel,
-                                                      state.acc, unroll=unroll)
+                                                      state.acc, solver=solver)
     lo = jnp.maximum(limits.acc_min, state.acc + limits.jerk_min * dt)
     hi = jnp.minimum(limits.acc_max, state.acc + limits.jerk_max * dt)
     hi = jnp.maximum(hi, lo)  # acc inside its limits makes this a no-op; keeps lo <= hi anyway

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+import jaxsafe as js
 from envs import config as cfgmod
 from envs.setpoints import (
     ACTION_MODES,
@@ -75,7 +76,9 @@ def default_config() -> dict[str, Any]:
     CPU, and about 5 500 unrolled while sharing it with a test run (session
     22). False compiles faster inside brax's scans (142 against 283 s to the
     smoke run's first evaluation; the tests' tiny trainings, mostly compile,
-    239 s against 342 s).
+    239 s against 342 s). ``solver_compact``: under brax's vmap, one
+    compacted solve over all environments (:class:`jaxsafe.Solver`'s
+    ``compact``; False is ``benchmarks/env_throughput.py --plain``'s peer).
     """
     return {
         "freq": 20.0,
@@ -87,6 +90,7 @@ def default_config() -> dict[str, Any]:
         "init_pos_fraction": 0.0,
         "physics_dt": 1.0 / 240.0,
         "solver_unroll": True,
+        "solver_compact": True,
     }
 
 
@@ -143,6 +147,8 @@ class VelocityMax(Env):
         self.init_pos_fraction = cfgmod.check_fraction(cfg, "init_pos_fraction")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
         self.solver_unroll = cfgmod.check_bool(cfg, "solver_unroll")
+        self.solver = js.Solver(unroll=self.solver_unroll,
+                                compact=cfgmod.check_bool(cfg, "solver_compact"))
         self.config = cfg
         self.limits = float32_limits(self.dt, self.jerk_factor)
         self._dt32 = jnp.float32(self.dt)
@@ -171,7 +177,7 @@ class VelocityMax(Env):
         pos0 = u * self.init_pos_fraction * self.limits.pos_max
         setpoint = rest_state(pos0)
         lo, hi, status = action_range(self.limits, self._dt32, setpoint, self.action_mode,
-                                      unroll=self.solver_unroll)
+                                      solver=self.solver)
         physics = None if self.sim is None else self.sim.init(setpoint.pos)
         es = EnvState(setpoint, lo, hi, status, jnp.int32(0), physics)
         zero = jnp.float32(0.0)
@@ -195,7 +201,7 @@ class VelocityMax(Env):
             physics, tracking = self.sim.track(physics, es.setpoint, acc_next)
             metrics["tracking_error"] = tracking
         lo, hi, status = action_range(self.limits, self._dt32, new_sp, self.action_mode,
-                                      unroll=self.solver_unroll)
+                                      solver=self.solver)
         new = EnvState(new_sp, lo, hi, status, es.step + 1, physics)
         soft = soft_penalty_factor(self.limits, new_sp, self.soft_threshold)
         r = reward(self.action_mode, report, soft)

@@ -10,6 +10,7 @@ from jaxsafe.kinematics import IntervalExtrema, interpolate, interval_extrema, s
 from jaxsafe.limits import JointLimits
 from jaxsafe.lookahead import lookahead_acceleration_range, lookahead_acceleration_range_with_status
 from jaxsafe.ranges import (
+    Solver,
     Status,
     acceleration_to_action,
     action_to_acceleration,
@@ -23,6 +24,7 @@ from jaxsafe.violations import Violations, trajectory_violations
 
 __all__ = [
     "JointLimits",
+    "Solver",
     "Status",
     "safe_acceleration_range",
     "safe_acceleration_range_with_status",

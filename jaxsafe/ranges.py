@@ -77,6 +77,7 @@ from jaxsafe.kinematics import interval_extrema, safe_sqrt, step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
 
 __all__ = [
+    "Solver",
     "Status",
     "safe_acceleration_range",
     "safe_acceleration_range_with_status",
@@ -106,76 +107,139 @@ class Status:
     NONFINITE = 8
 
 
-# Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
-# the residual's part that is largest at the rejected end) inside [start,
-# closed-form cap]. Enough that every end the solve calls a root is one, and
-# the implicit-function gradient of _upper_end_jvp is the derivative of the
-# returned point: benchmarks/solver_convergence.py (53 760 ends per
-# frequency, against 40 iterations of the same search) finds, at 14, no end
-# short of the root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and
-# 240 Hz (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more
-# than 1e-12 and 1 by more than 1e-9. The search before session 24
-# alternated a bisection with an Illinois step on the whole residual: it
-# needed 24 iterations, and still left 3 / 20 ends at 1 / 2.5 Hz more than
-# 1e-12 short (results/solver_convergence_cpu.md at 430b3c4). Throughput
-# (benchmarks/solver_variants.py, 4096 x 7 at 4 Hz, 2-core CPU, session 24,
-# two rounds alternating with the search of then; results/
-# solver_variants_cpu_s24.md and _s24_before.md): 14 of these iterations ran
-# 1.03x to 1.28x (float32) and 1.17x to 1.31x (float64) as fast as its 24,
-# and compiled in 17 to 18 s against 28 to 29 s.
-SOLVER_ITERATIONS = 14
+class Solver(NamedTuple):
+    """How the range's root finder runs: speed and compile time, never safety.
 
-# The iterations are unrolled, so that XLA can fuse each side's whole solve
-# (closed-form cap, residuals, bracketing) into one elementwise kernel with no
-# intermediate arrays. As a loop (lax.fori_loop) the 24 iterations ran at
-# 0.18x the unrolled 12's float32 throughput; unrolled, at 0.70x, compiling
-# in 31 s against 17 s (benchmarks/solver_variants.py, session 20, 2-core
-# Intel Xeon, 4096 x 7 at 4 Hz; results/solver_variants_cpu.md). Partly
-# unrolled loops (2, 3 or 6 iteration pairs per trip) are no better than the
-# rolled one: 0.22 to 0.31x in float32, though they compile in 10 to 21 s
-# against 22 s (session 21, results/solver_variants_cpu_partial.md). The
-# price of full unrolling is compile time inside a lax.scan: a process that
-# rolls out the states and compiles the range took 115 s unrolled against
-# 37 s rolled; the test suite compiles the solve inside many such scans.
-# Fusion needs one more thing: the ends and flags of both sides leave as one
-# stacked array behind an optimization barrier (see
-# :func:`safe_acceleration_range_with_status`). With several separate outputs
-# XLA:CPU split the solve into dozens of kernels and recomputed shared parts
-# for each output, 3x the work (benchmarks/throughput.py measures the result).
-# The rolled loop solves both sides in one solve (:func:`_both_ends_in_one_solve`).
-SOLVER_UNROLL = True
+    Every setting returns only accepted setpoints (the solve keeps an accepted
+    end of its bracket); ``iterations`` also sets how close an end comes to
+    its root, so how tight the range is and whether the implicit-function
+    gradient is the derivative of the returned point. Passed as
+    ``solver=`` to :func:`safe_acceleration_range_with_status` and the
+    functions built on it. A hashable value, so a static argument of
+    ``jax.jit``: another setting is another program, never a stale trace.
 
-# Where each side's solve runs: "xla" (the elementwise program above, fused by
-# XLA), "pallas" (the same program as one Pallas kernel per block of joints,
-# :mod:`jaxsafe.blockwise`), "interpret" (that kernel in Pallas' interpreter,
-# for tests on any backend), or "auto": "pallas" when lowered for a CUDA GPU,
-# "xla" elsewhere. On an H200 XLA:GPU's fusion of the solve ran 22x slower
-# than the kernel (benchmarks/kernels.py; its program is 5.5x larger, which
-# points at intermediates recomputed across fusions); the kernel keeps them
-# in registers. "auto" in a process without a CUDA backend traces the "xla"
-# program alone (:func:`_has_cuda`): to lower for a CUDA GPU from such a
-# process (ahead of time), set "pallas".
-SOLVER_KERNEL = "auto"
+    Fields (the measurements behind each default are in the comments below):
+      iterations: root-finder iterations (Illinois steps), an int >= 0.
+      unroll: the iterations unrolled (``True``), as a loop (``False``) or a
+        loop of ``k`` iterations per trip (an int ``k >= 2``); XLA only.
+      kernel: where each side's solve runs: ``"xla"`` (XLA's fusion of the
+        elementwise program), ``"pallas"`` (one Pallas kernel per block of
+        joints, :mod:`jaxsafe.blockwise`), ``"interpret"`` (that kernel in
+        Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
+        lowered for a CUDA GPU, ``"xla"`` elsewhere).
+      compact: under ``jax.vmap``, the XLA program flattens the batch into one
+        solve and runs the root finder only where the closed-form cap or the
+        start does not give the end (:func:`_vmappable_solver`).
+      chunk: elements per compacted chunk, an int >= 1.
+    """
 
-# Vmapped calls (environments stepped by jax.vmap, 7 joints per copy): the XLA
-# program flattens the batch into the elements of one solve and compacts it
-# (:func:`_vmappable_solver`). A first pass decides every side whose end the
-# closed-form cap or the start gives; only the rest (the start accepted, the
-# cap rejected) run the root finder, gathered into chunks of COMPACT_CHUNK
-# elements (:func:`_compacted`, a loop over the chunks they fill). On
-# reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
-# 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
-# 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
-# Xeon, session 25, benchmarks/env_throughput.py against its --plain peer,
-# results/env_throughput_cpu_vmap_s25*.md): 1.38e5 against 2.17e4 decision
-# steps/s at 20 Hz, compiled in 33 against 62 s; scratch runs on a shared
-# machine: 8.5e4 against 2.8e4 at 4 Hz, 2.2e5 against 2.6e4 at 240 Hz.
-# Unbatched calls keep the plain program: the chunks run on one core, and on
-# 4096 x 7 float32 states the compacted solve took 18.3 against 26.6 ms at
-# 20 Hz but 41.8 against 26.2 ms at 4 Hz, and compiled slower (20 to 26
-# against 13 to 16 s), which a test suite pays in every program.
-SOLVER_COMPACT = True
-COMPACT_CHUNK = 1024  # elements per chunk: each chunk is one fused kernel
+    # Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
+    # the residual's part that is largest at the rejected end) inside [start,
+    # closed-form cap]. Enough that every end the solve calls a root is one, and
+    # the implicit-function gradient of _upper_end_jvp is the derivative of the
+    # returned point: benchmarks/solver_convergence.py (53 760 ends per
+    # frequency, against 40 iterations of the same search) finds, at 14, no end
+    # short of the root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and
+    # 240 Hz (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more
+    # than 1e-12 and 1 by more than 1e-9. The search before session 24
+    # alternated a bisection with an Illinois step on the whole residual: it
+    # needed 24 iterations, and still left 3 / 20 ends at 1 / 2.5 Hz more than
+    # 1e-12 short (results/solver_convergence_cpu.md at 430b3c4). Throughput
+    # (benchmarks/solver_variants.py, 4096 x 7 at 4 Hz, 2-core CPU, session 24,
+    # two rounds alternating with the search of then; results/
+    # solver_variants_cpu_s24.md and _s24_before.md): 14 of these iterations ran
+    # 1.03x to 1.28x (float32) and 1.17x to 1.31x (float64) as fast as its 24,
+    # and compiled in 17 to 18 s against 28 to 29 s.
+    iterations: int = 14
+
+    # The iterations are unrolled, so that XLA can fuse each side's whole solve
+    # (closed-form cap, residuals, bracketing) into one elementwise kernel with no
+    # intermediate arrays. As a loop (lax.fori_loop) the 24 iterations ran at
+    # 0.18x the unrolled 12's float32 throughput; unrolled, at 0.70x, compiling
+    # in 31 s against 17 s (benchmarks/solver_variants.py, session 20, 2-core
+    # Intel Xeon, 4096 x 7 at 4 Hz; results/solver_variants_cpu.md). Partly
+    # unrolled loops (2, 3 or 6 iteration pairs per trip) are no better than the
+    # rolled one: 0.22 to 0.31x in float32, though they compile in 10 to 21 s
+    # against 22 s (session 21, results/solver_variants_cpu_partial.md). The
+    # price of full unrolling is compile time inside a lax.scan: a process that
+    # rolls out the states and compiles the range took 115 s unrolled against
+    # 37 s rolled; the test suite compiles the solve inside many such scans.
+    # Fusion needs one more thing: the ends and flags of both sides leave as one
+    # stacked array behind an optimization barrier (see
+    # :func:`safe_acceleration_range_with_status`). With several separate outputs
+    # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
+    # for each output, 3x the work (benchmarks/throughput.py measures the result).
+    # The rolled loop solves both sides in one solve (:func:`_both_ends_in_one_solve`).
+    unroll: bool | int = True
+
+    # Where each side's solve runs: "xla" (the elementwise program above, fused by
+    # XLA), "pallas" (the same program as one Pallas kernel per block of joints,
+    # :mod:`jaxsafe.blockwise`), "interpret" (that kernel in Pallas' interpreter,
+    # for tests on any backend), or "auto": "pallas" when lowered for a CUDA GPU,
+    # "xla" elsewhere. On an H200 XLA:GPU's fusion of the solve ran 22x slower
+    # than the kernel (benchmarks/kernels.py; its program is 5.5x larger, which
+    # points at intermediates recomputed across fusions); the kernel keeps them
+    # in registers. "auto" in a process without a CUDA backend traces the "xla"
+    # program alone (:func:`_has_cuda`): to lower for a CUDA GPU from such a
+    # process (ahead of time), set "pallas".
+    kernel: str = "auto"
+
+    # Vmapped calls (environments stepped by jax.vmap, 7 joints per copy): the XLA
+    # program flattens the batch into the elements of one solve and compacts it
+    # (:func:`_vmappable_solver`). A first pass decides every side whose end the
+    # closed-form cap or the start gives; only the rest (the start accepted, the
+    # cap rejected) run the root finder, gathered into chunks of ``chunk``
+    # elements (:func:`_compacted`, a loop over the chunks they fill). On
+    # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
+    # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
+    # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
+    # Xeon, session 25, benchmarks/env_throughput.py against its --plain peer,
+    # results/env_throughput_cpu_vmap_s25*.md): 1.38e5 against 2.17e4 decision
+    # steps/s at 20 Hz, compiled in 33 against 62 s; scratch runs on a shared
+    # machine: 8.5e4 against 2.8e4 at 4 Hz, 2.2e5 against 2.6e4 at 240 Hz.
+    # Unbatched calls keep the plain program: the chunks run on one core, and on
+    # 4096 x 7 float32 states the compacted solve took 18.3 against 26.6 ms at
+    # 20 Hz but 41.8 against 26.2 ms at 4 Hz, and compiled slower (20 to 26
+    # against 13 to 16 s), which a test suite pays in every program.
+    compact: bool = True
+    chunk: int = 1024  # elements per chunk: each chunk is one fused kernel
+
+
+KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
+DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
+
+
+def _check_solver(solver) -> Solver:
+    """``solver`` validated eagerly (``ValueError`` naming the field)."""
+    if not isinstance(solver, Solver):
+        raise ValueError(f"solver must be a jaxsafe.Solver, got {type(solver).__name__}")
+
+    def is_int(v):
+        return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+    if not (is_int(solver.iterations) and solver.iterations >= 0):
+        raise ValueError(f"solver.iterations must be an int >= 0, got {solver.iterations!r}")
+    if not (isinstance(solver.unroll, (bool, np.bool_))
+            or (is_int(solver.unroll) and solver.unroll >= 1)):
+        raise ValueError(f"solver.unroll must be a bool or an int >= 1, got {solver.unroll!r}")
+    if solver.kernel not in KERNELS:
+        raise ValueError(f"solver.kernel must be one of {KERNELS}, got {solver.kernel!r}")
+    if not isinstance(solver.compact, (bool, np.bool_)):
+        raise ValueError(f"solver.compact must be a bool, got {solver.compact!r}")
+    if not (is_int(solver.chunk) and solver.chunk >= 1):
+        raise ValueError(f"solver.chunk must be an int >= 1, got {solver.chunk!r}")
+    unroll = int(solver.unroll) if is_int(solver.unroll) and solver.unroll > 1 else bool(
+        solver.unroll)  # 1 iteration per trip is the rolled loop
+    return Solver(int(solver.iterations), unroll, solver.kernel, bool(solver.compact),
+                  int(solver.chunk))
+
+
+def _solver_of(solver, unroll) -> Solver:
+    """The public functions' ``solver=`` and ``unroll=`` as one validated
+    :class:`Solver` (``unroll``, where given, overrides ``solver.unroll``)."""
+    solver = DEFAULT_SOLVER if solver is None else solver
+    solver = _check_solver(solver)
+    return solver if unroll is None else solver._replace(unroll=bool(unroll))
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
@@ -586,32 +650,32 @@ def _search_bounds(side: _Side, dt, pos, vel, acc):
     return bottom, top, cap
 
 
-def _solve(side: _Side, dt, pos, vel, acc, unroll: bool):
+def _solve(side: _Side, dt, pos, vel, acc, solver: Solver):
     """Largest setpoint the search returns: ``(x, infeasible, case)``; case 0 a
     root (or a cap) at the search target, 1 the top, 2 the bottom (flagged),
     3 / 4 the certificate tail / the bottom, accepted but above the target.
 
-    Operands are 1-D arrays of one length (see :func:`_flat_operands`); where
-    the solve runs is :data:`SOLVER_KERNEL`; ``unroll``: see :data:`SOLVER_UNROLL`
-    (XLA only).
+    Operands are 1-D arrays of one length (see :func:`_flat_operands`);
+    ``solver`` says how and where the solve runs (:class:`Solver`).
     """
-    kernel = SOLVER_KERNEL
+    kernel = solver.kernel
 
     def xla(*operands):
-        if SOLVER_COMPACT:
-            return _vmappable_solver(unroll, False)(*operands)
-        return _solve_elementwise(*operands, unroll=unroll)
+        if solver.compact:
+            return _vmappable_solver(solver, False)(*operands)
+        return _solve_elementwise(*operands, solver=solver)
 
     if kernel == "xla":
         return xla(side, dt, pos, vel, acc)
     if kernel in ("pallas", "interpret"):
-        return _solve_blockwise(kernel == "interpret", side, dt, pos, vel, acc)
+        return _solve_blockwise(solver, side, dt, pos, vel, acc)
     if kernel != "auto":
-        raise ValueError(f"SOLVER_KERNEL must be auto, xla, pallas or interpret, got {kernel!r}")
+        raise ValueError(f"solver.kernel must be one of {KERNELS}, got {kernel!r}")
     if not _has_cuda():
         return xla(side, dt, pos, vel, acc)
+    on_gpu = solver._replace(kernel="pallas")
     return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
-                                      cuda=lambda *a: _solve_blockwise(False, *a))
+                                      cuda=lambda *a: _solve_blockwise(on_gpu, *a))
 
 
 def _has_cuda() -> bool:
@@ -630,36 +694,39 @@ def _has_cuda() -> bool:
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _solve_blockwise(interpret: bool, side: _Side, dt, pos, vel, acc):
-    """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1)."""
+def _solve_blockwise(solver: Solver, side: _Side, dt, pos, vel, acc):
+    """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1);
+    in Pallas' interpreter where ``solver.kernel == "interpret"``. The loop
+    stays rolled in the kernel: Triton keeps a loop and its carry in
+    registers anyway."""
     dtype = pos.dtype
+    rolled = solver._replace(unroll=False)
 
     def fn(*ops):
         fields, (dt_, pos_, vel_, acc_) = ops[:len(side)], ops[len(side):]
         s = _Side(*fields)
         s = s._replace(p_finite=s.p_finite > 0.5)
-        x, _, case = _solve_elementwise(s, dt_, pos_, vel_, acc_, unroll=False)
+        x, _, case = _solve_elementwise(s, dt_, pos_, vel_, acc_, solver=rolled)
         return x, case
 
     fields = side._replace(p_finite=side.p_finite.astype(dtype))
     x, case = blockwise(fn, (*fields, dt, pos, vel, acc), (dtype, jnp.int32),
-                        interpret=interpret)
+                        interpret=solver.kernel == "interpret")
     return x, case == 2, case
 
 
 @_solve_blockwise.defjvp
-def _solve_blockwise_jvp(interpret, primals, tangents):
+def _solve_blockwise_jvp(solver, primals, tangents):
     # Derivatives of the solve (reached only at second order and beyond: the
     # first-order tangent of an end comes from _upper_end's rule) are those of
-    # the same program in XLA, so every SOLVER_KERNEL differentiates alike.
-    del interpret
-    return _plain_jvp(SOLVER_UNROLL, primals, tangents)
+    # the same program in XLA, so every Solver.kernel differentiates alike.
+    return _plain_jvp(solver, primals, tangents)
 
 
-def _plain_jvp(unroll: bool, primals, tangents):
+def _plain_jvp(solver: Solver, primals, tangents):
     """The derivative of :func:`_solve_elementwise`, the rule of every other
     form of the solve (kernel, vmapped, compacted)."""
-    return jax.jvp(lambda *a: _solve_elementwise(*a, unroll=unroll), primals, tangents)
+    return jax.jvp(lambda *a: _solve_elementwise(*a, solver=solver), primals, tangents)
 
 
 def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: bool):
@@ -699,14 +766,14 @@ def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: boo
     return jax.lax.fori_loop(0, iterations, body, carry, unroll=unroll)[0]
 
 
-def _roots(bracket, unroll: bool):
+def _roots(bracket, solver: Solver):
     """The root finder on ``bracket`` (operands of one length, see below)."""
     side, dt, pos, vel, acc, target, xl, cl, xh, gh, part = bracket
 
     def g_parts(x):  # returned by the search where their maximum is <= 0
         return tuple(p - target for p in _residual_parts(side, dt, pos, vel, acc, x))
 
-    return _illinois_on_parts(g_parts, xl, cl, xh, gh, part, SOLVER_ITERATIONS, unroll)
+    return _illinois_on_parts(g_parts, xl, cl, xh, gh, part, solver.iterations, solver.unroll)
 
 
 def _one_kernel(x):
@@ -722,16 +789,16 @@ def _one_kernel(x):
     return jax.lax.optimization_barrier(jnp.stack([x, x]))[0]
 
 
-def _compacted(mask, operands, fn, default):
+def _compacted(mask, operands, fn, default, chunk: int):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
 
     ``fn`` is elementwise over 1-D operands of one length and returns one
     array. The masked elements are gathered to the front and ``fn`` runs on
-    chunks of :data:`COMPACT_CHUNK` of them, in a loop whose trip count is
-    the number of chunks they fill; the results are gathered back.
+    chunks of ``chunk`` of them, in a loop whose trip count is the number of
+    chunks they fill; the results are gathered back.
     """
     n = mask.shape[0]
-    chunk = min(COMPACT_CHUNK, n)
+    chunk = min(chunk, n)
     slots = -(-n // chunk) * chunk
     rank = jnp.cumsum(mask.astype(jnp.int32)) - 1  # position among the masked
     count = rank[-1] + 1
@@ -751,7 +818,8 @@ def _compacted(mask, operands, fn, default):
     return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
 
 
-def _vmappable_solver(unroll: bool, compact: bool):
+@functools.cache  # one per (solver, compact): a custom_vmap made once is traced once
+def _vmappable_solver(solver: Solver, compact: bool):
     """:func:`_solve_elementwise` as a function of ``(side, dt, pos, vel, acc)``
     whose vmap flattens the batch into its elements (the solve is
     elementwise) and compacts (:func:`_compacted`): an environment stepped
@@ -760,17 +828,14 @@ def _vmappable_solver(unroll: bool, compact: bool):
     or the compacted one (``compact=True``, what the vmap rule calls). Its
     derivative is that of the plain program (reached only at second order:
     the first-order tangent of an end comes from :func:`_upper_end`'s rule).
-    Made once per argument pair.
     """
-    if (unroll, compact) in _SOLVERS:
-        return _SOLVERS[unroll, compact]
 
     @jax.custom_jvp
     @jax.custom_batching.custom_vmap
     def solve(*operands):
         if not compact:
-            return _solve_elementwise(*operands, unroll=unroll)
-        x, infeasible, case, searched = _solve_elementwise(*operands, unroll=unroll,
+            return _solve_elementwise(*operands, solver=solver)
+        x, infeasible, case, searched = _solve_elementwise(*operands, solver=solver,
                                                             iterate=False)
         # One float per element, in one kernel: NaN where the search must run,
         # +inf where the side is flagged (its end is the bottom). As two
@@ -782,7 +847,8 @@ def _vmappable_solver(unroll: bool, compact: bool):
         side, acc = operands[0], operands[4]
         decided = jnp.where(infeasible, _bounds(side, acc)[0], m)
         x = _compacted(run, operands,
-                       lambda *o: _one_kernel(_solve_elementwise(*o, unroll=unroll)[0]), decided)
+                       lambda *o: _one_kernel(_solve_elementwise(*o, solver=solver)[0]), decided,
+                       solver.chunk)
         # case is computed only where it is used (the derivative rule of
         # _upper_end), by the program before the barrier.
         return x, infeasible, jnp.where(run, 0, case)
@@ -792,23 +858,17 @@ def _vmappable_solver(unroll: bool, compact: bool):
         def flat(v, batched):
             return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
 
-        outs = _vmappable_solver(unroll, True)(*jax.tree_util.tree_map(flat, args,
+        outs = _vmappable_solver(solver, True)(*jax.tree_util.tree_map(flat, args,
                                                                         tuple(in_batched)))
         return tuple(o.reshape(axis_size, -1) for o in outs), (True, True, True)
 
-    solve.defjvp(functools.partial(_plain_jvp, unroll))
-
-    _SOLVERS[unroll, compact] = solve
+    solve.defjvp(functools.partial(_plain_jvp, solver))
     return solve
 
 
-_SOLVERS: dict = {}
-
-
-def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool, iterate: bool = True):
-    """:func:`_solve` as elementwise JAX; ``unroll``: the bracketing loop unrolled
-    (:data:`SOLVER_UNROLL` for XLA; never inside the Pallas kernel, whose
-    Triton lowering keeps a loop and its carry in registers anyway).
+def _solve_elementwise(side: _Side, dt, pos, vel, acc, solver: Solver, iterate: bool = True):
+    """:func:`_solve` as elementwise JAX: ``solver.iterations`` root-finder
+    iterations, ``solver.unroll`` how the loop runs.
 
     ``iterate=False`` skips the root finder and returns ``(x, infeasible,
     case, searched)``: ``x`` is right wherever ``searched`` is False, and
@@ -885,21 +945,21 @@ def _solve_elementwise(side: _Side, dt, pos, vel, acc, unroll: bool, iterate: bo
     searched = bracketed & ~infeasible  # the only elements whose end is a root
     if not iterate:
         return decided, infeasible, case, searched
-    xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), unroll)
+    xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)
     x = jnp.where(searched, xl, decided)
     return x, infeasible, case
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _upper_end(unroll: bool, side: _Side, dt, pos, vel, acc):
-    x, infeasible, _ = _solve(side, dt, pos, vel, acc, unroll)
+def _upper_end(solver: Solver, side: _Side, dt, pos, vel, acc):
+    x, infeasible, _ = _solve(side, dt, pos, vel, acc, solver)
     return x, infeasible.astype(x.dtype)
 
 
 @_upper_end.defjvp
-def _upper_end_jvp(unroll, primals, tangents):
+def _upper_end_jvp(solver, primals, tangents):
     side, dt, pos, vel, acc = primals
-    x, infeasible, case = _solve(side, dt, pos, vel, acc, unroll)
+    x, infeasible, case = _solve(side, dt, pos, vel, acc, solver)
     _, (t_bot, t_top) = jax.jvp(lambda s, a: _bounds(s, a), (side, acc), (tangents[0], tangents[4]))
     _, t_tail = jax.jvp(_clipped_tail, primals, tangents)
     # Implicit function theorem at the root: dg = g_x dx + g_args d(args) = 0.
@@ -959,7 +1019,8 @@ def _float_dtype(*xs):
 
 
 def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc, *,
-                                        unroll: bool | None = None):
+                                        unroll: bool | None = None,
+                                        solver: Solver | None = None):
     """Safe range of the next acceleration setpoint, and a status per joint.
 
     Args:
@@ -968,13 +1029,15 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc, 
       pos, vel, acc: the joint state at the current decision step (rad, rad/s,
         rad/s^2), broadcastable to ``(..., n_joints)``.
       unroll: how XLA runs the root finder's iterations (not where
-        :data:`SOLVER_KERNEL` picks the Pallas kernel): ``True``, unrolled,
+        ``solver.kernel`` picks the Pallas kernel): ``True``, unrolled,
         the fastest call (one fused kernel) but a long compile, much longer
         inside a ``lax.scan``; ``False``, as a loop, for ranges computed inside
         scans (rollouts, environment steps), where it compiles many times
-        faster; ``None``, :data:`SOLVER_UNROLL`. The same iterations, but
+        faster; ``None``, ``solver.unroll``. The same iterations, but
         rounding can differ between the two programs and steer the search
         to another accepted end (:data:`jaxsafe.rollout.rolled_range`).
+      solver: how the root finder runs (:class:`Solver`; ``None``, its
+        defaults); ``unroll``, where given, overrides its field.
 
     Returns:
       ``(acc_lo, acc_hi, status)``: any setpoint in ``[acc_lo, acc_hi]``
@@ -991,8 +1054,7 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc, 
     (``tests/test_safety.py``, an ``xfail`` test).
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
-    return _range_with_status(limits, dt, pos, vel, acc,
-                              unroll=SOLVER_UNROLL if unroll is None else bool(unroll))
+    return _range_with_status(limits, dt, pos, vel, acc, solver=_solver_of(solver, unroll))
 
 
 # Jitted once per input signature, so that a call outside jit (eager, or under
@@ -1000,21 +1062,21 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc, 
 # by one: eager calls took 6-10 s each, and a bare vmap 230-270 s (a compile
 # for each batched jnp helper) on the 2-core CPU. Inside a caller's jit it is
 # inlined, so the program is the same.
-@functools.partial(jax.jit, static_argnames="unroll")
-def _range_with_status(limits: JointLimits, dt, pos, vel, acc, unroll: bool):
+@functools.partial(jax.jit, static_argnames="solver")
+def _range_with_status(limits: JointLimits, dt, pos, vel, acc, solver: Solver = DEFAULT_SOLVER):
     dtype = _float_dtype(pos, vel, acc)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
     upper, lower = _sides(limits, dt, dtype)
-    return _range_from_sides(upper, lower, dt, pos, vel, acc, unroll)
+    return _range_from_sides(upper, lower, dt, pos, vel, acc, solver)
 
 
-def _ends_per_side(upper: _Side, lower: _Side, dt, state, mirrored):
+def _ends_per_side(upper: _Side, lower: _Side, dt, state, mirrored, solver: Solver):
     """``(hi, -lo, hi flagged, lo flagged)`` from an unrolled solve per side
     (``state``: ``(pos, vel, acc)``; ``mirrored``: its negation, for the lower side)."""
-    hi, bad_hi = _upper_end(True, upper, dt, *state)
-    neg_lo, bad_lo = _upper_end(True, lower, dt, *mirrored)
-    # One array for both ends and both flags, behind a barrier: see SOLVER_UNROLL.
+    hi, bad_hi = _upper_end(solver, upper, dt, *state)
+    neg_lo, bad_lo = _upper_end(solver, lower, dt, *mirrored)
+    # One array for both ends and both flags, behind a barrier: see Solver.unroll.
     # In this order: stacked as (hi, -lo, flags) the solve ran 1.8x slower
     # (scratch timing, 100 to 113 against 56 ms, 4096 x 7 float64, session 23).
     hi, bad_hi, neg_lo, bad_lo = jax.lax.optimization_barrier(
@@ -1022,7 +1084,7 @@ def _ends_per_side(upper: _Side, lower: _Side, dt, state, mirrored):
     return hi, neg_lo, bad_hi, bad_lo
 
 
-def _both_ends_in_one_solve(upper: _Side, lower: _Side, dt, state, mirrored):
+def _both_ends_in_one_solve(upper: _Side, lower: _Side, dt, state, mirrored, solver: Solver):
     """``(hi, -lo, hi flagged, lo flagged)`` from one rolled solve over both sides.
 
     The lower side's (mirrored) elements follow the upper side's, so the
@@ -1045,30 +1107,29 @@ def _both_ends_in_one_solve(upper: _Side, lower: _Side, dt, state, mirrored):
     operands = jax.lax.optimization_barrier(
         (jax.tree_util.tree_map(cat, upper, lower), cat(dt, dt),
          *(cat(s, m) for s, m in zip(state, mirrored))))
-    ends, bad = _upper_end(False, *operands)
+    ends, bad = _upper_end(solver._replace(unroll=False), *operands)
     ends, bad = jax.lax.optimization_barrier(jnp.stack([ends, bad]))
     return ends[:n], ends[n:], bad[:n], bad[n:]
 
 
 def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc,
-                      unroll: bool | None = None):
+                      solver: Solver = DEFAULT_SOLVER):
     """:func:`_range_with_status` on sides prepared by :func:`_sides`.
 
     For callers that evaluate many states under the same limits and dt (the
     lookahead range's root finding): the sides, with their brake-scale
     bisection, are then computed once. ``pos, vel, acc`` are in the sides'
-    dtype; every operand broadcasts to one shape. ``unroll``: as in
-    :func:`safe_acceleration_range_with_status`.
+    dtype; every operand broadcasts to one shape; ``solver`` a validated
+    :class:`Solver`.
     """
-    unroll = SOLVER_UNROLL if unroll is None else unroll
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
     upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
-    solve = _ends_per_side if unroll else _both_ends_in_one_solve
+    solve = _ends_per_side if solver.unroll else _both_ends_in_one_solve
     hi, neg_lo, bad_hi, bad_lo = solve(upper, lower, dt, (pos_s, vel_s, acc_s),
-                                       (-pos_s, -vel_s, -acc_s))
+                                       (-pos_s, -vel_s, -acc_s), solver)
     lo = -neg_lo
     bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
     empty = (lo > hi) & ~bad_hi & ~bad_lo
@@ -1094,13 +1155,14 @@ def _range_from_sides(upper: _Side, lower: _Side, dt, pos, vel, acc,
 
 
 def safe_acceleration_range(limits: JointLimits, dt, pos, vel, acc, *,
-                            unroll: bool | None = None):
+                            unroll: bool | None = None, solver: Solver | None = None):
     """Safe range ``(acc_lo, acc_hi)`` of the next acceleration setpoint (rad/s^2).
 
     See :func:`safe_acceleration_range_with_status` for arguments and the
     guarantee; this variant drops the status.
     """
-    lo, hi, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc, unroll=unroll)
+    lo, hi, _ = safe_acceleration_range_with_status(limits, dt, pos, vel, acc, unroll=unroll,
+                                                    solver=solver)
     return lo, hi
 
 

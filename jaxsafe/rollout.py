@@ -42,7 +42,7 @@ Policy = Callable[[jax.Array, jnp.ndarray, jnp.ndarray, jnp.ndarray], jnp.ndarra
 RangeFn = Callable[..., tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]]
 
 # The default range inside the scan: the solver's loop rolled. Unrolled
-# (jaxsafe.ranges.SOLVER_UNROLL), a 60-step rollout of 64 x 7 joints did not
+# (jaxsafe.Solver.unroll), a 60-step rollout of 64 x 7 joints did not
 # compile within 5 minutes on the 2-core CPU, against 20 s rolled (session 21).
 # The iterations are the same, but not the rounding of XLA's two programs: at
 # 2.5 Hz, float64, 10% of the ends of bang-bang states differed, by up to

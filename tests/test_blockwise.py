@@ -9,19 +9,12 @@ import pytest
 from helpers import actions, random_limits
 
 import jaxsafe as js
-from jaxsafe import blockwise, ranges
+from jaxsafe import blockwise
 
 
-@pytest.fixture
-def kernel(monkeypatch):
-    """Set ranges.SOLVER_KERNEL; jit caches traces, so clear them around it."""
-
-    def use(name):
-        jax.clear_caches()
-        monkeypatch.setattr(ranges, "SOLVER_KERNEL", name)
-
-    yield use
-    jax.clear_caches()
+def _solver(kernel: str) -> js.Solver:
+    """The solver settings with ``kernel``, the loop as the comparisons run it (ROLLED)."""
+    return js.Solver(kernel=kernel, unroll=ROLLED)
 
 
 def _states(dtype, freq=4.0, steps=30, robots=24):
@@ -38,25 +31,23 @@ def _states(dtype, freq=4.0, steps=30, robots=24):
 # the kernel's body is that rolled loop (ranges._solve_blockwise; it ignores
 # ``unroll``), and the rolled program compiles in a fraction of the unrolled
 # one's time (rolled and unrolled XLA programs may round apart:
-# ranges.py, SOLVER_UNROLL).
+# ranges.py, Solver.unroll).
 ROLLED = False
 
 
-def _range(limits, dt, p, v, a):
+def _range(limits, dt, p, v, a, kernel: str):
     return jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
-        limits, dt, p, v, a, unroll=ROLLED))(p, v, a)
+        limits, dt, p, v, a, solver=_solver(kernel)))(p, v, a)
 
 
 # float64 is slow-marked (33 s of CI): the vmap test below compares the float64
 # kernel's ranges with XLA's on the same states at 1e-12, and the gradient test
 # runs it in float64 too; only this one's status comparison is left out.
 @pytest.mark.parametrize("dtype", [np.float32, pytest.param(np.float64, marks=pytest.mark.slow)])
-def test_kernel_gives_the_same_ranges_and_status(kernel, dtype):
+def test_kernel_gives_the_same_ranges_and_status(dtype):
     limits, dt, p, v, a = _states(dtype)
-    kernel("xla")
-    ref = _range(limits, dt, p, v, a)
-    kernel("interpret")
-    got = _range(limits, dt, p, v, a)
+    ref = _range(limits, dt, p, v, a, "xla")
+    got = _range(limits, dt, p, v, a, "interpret")
     # Same operations on the same values; allow a few ulps of the acceleration
     # scale for a different contraction of multiply-adds, nothing more.
     scale = float(np.max(np.abs(np.asarray(limits.acc_max))))
@@ -82,10 +73,10 @@ def _pallas_calls(jaxpr):
     return found
 
 
-def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
+def test_vmap_folds_the_batch_into_one_flat_kernel():
     limits, dt, p, v, a = _states(np.float64)
-    kernel("interpret")
-    f = jax.vmap(lambda p, v, a: js.safe_acceleration_range(limits, dt, p, v, a))
+    f = jax.vmap(lambda p, v, a: js.safe_acceleration_range(
+        limits, dt, p, v, a, solver=js.Solver(kernel="interpret")))
     calls = _pallas_calls(jax.make_jaxpr(f)(p, v, a))
     # One kernel per side, each over all batch x 7 elements as one flat axis
     # (Pallas' own batching rule would give (batch, block) operands instead).
@@ -94,40 +85,38 @@ def test_vmap_folds_the_batch_into_one_flat_kernel(kernel):
     for eqn in calls:
         assert {var.aval.shape for var in eqn.invars} == {(padded,)}
     lo, hi = jax.jit(f)(p, v, a)
-    kernel("xla")
-    ref_lo, ref_hi = _range(limits, dt, p, v, a)[:2]
+    ref_lo, ref_hi = _range(limits, dt, p, v, a, "xla")[:2]
     np.testing.assert_allclose(np.asarray(lo), np.asarray(ref_lo), rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
 
 
 @pytest.mark.slow  # 46-66 s of tracing on the 2-core CPU
-def test_second_order_derivatives_trace_with_the_kernel(kernel):
+def test_second_order_derivatives_trace_with_the_kernel():
     """At second order the kernel's own derivative rule (XLA's program) is used:
     without it, differentiating the batching rule recursed without end, on the
     CPU too ("pallas" is the branch "auto" takes on a CUDA GPU). Traced only:
     compiling a Hessian of the unrolled solve takes minutes."""
     limits = js.JointLimits.iiwa7(0.1)
     v, a = jnp.full((1, 7), 0.2), jnp.zeros((1, 7))
-    f = lambda p: js.safe_acceleration_range(limits, 0.1, p, v, a)[1].sum()
-    kernel("pallas")
+    f = lambda p: js.safe_acceleration_range(limits, 0.1, p, v, a,
+                                             solver=js.Solver(kernel="pallas"))[1].sum()
     traced = jax.jit(jax.jacfwd(jax.grad(f))).trace(jnp.full((1, 7), 0.1))
     assert traced.out_info.shape == (1, 7, 1, 7)
 
 
-def test_gradients_with_the_kernel_match(kernel):
+def test_gradients_with_the_kernel_match():
     # 40 states spread over the module's rollout (its compile is shared).
     limits, dt, p, v, a = _states(np.float64)
     p, v, a = p[::18], v[::18], a[::18]
 
-    def grads():
+    def grads(kernel):
         return jax.jit(jax.grad(lambda p, v, a: sum(
-            e.sum() for e in js.safe_acceleration_range(limits, dt, p, v, a, unroll=ROLLED)),
+            e.sum() for e in js.safe_acceleration_range(limits, dt, p, v, a,
+                                                        solver=_solver(kernel))),
             argnums=(0, 1, 2)))(p, v, a)
 
-    kernel("xla")
-    ref = grads()
-    kernel("interpret")
-    got = grads()
+    ref = grads("xla")
+    got = grads("interpret")
     for r, g in zip(ref, got):
         assert np.isfinite(np.asarray(g)).all()
         np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=1e-9, atol=1e-9)
@@ -149,11 +138,11 @@ def test_blockwise_rejects_operands_of_different_lengths():
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_kernel_lowers_to_triton_for_cuda(kernel, dtype):
+def test_kernel_lowers_to_triton_for_cuda(dtype):
     """Every operation of the solve has a Triton lowering (no GPU needed)."""
     limits = js.JointLimits.iiwa7(0.05).astype(dtype)
     p = jnp.zeros((64, 7), dtype)
-    kernel("pallas")
-    f = jax.jit(lambda p: js.safe_acceleration_range(limits, dtype(0.05), p, p, p))
+    f = jax.jit(lambda p: js.safe_acceleration_range(limits, dtype(0.05), p, p, p,
+                                                     solver=js.Solver(kernel="pallas")))
     text = f.trace(p).lower(lowering_platforms=("cuda",)).as_text()
     assert "triton" in text

@@ -1,4 +1,4 @@
-"""Vmapped ranges (ranges.SOLVER_COMPACT): one compacted solve over the whole
+"""Vmapped ranges (jaxsafe.Solver.compact): one compacted solve over the whole
 batch gives the ranges, flags and gradients of the plain program."""
 
 import jax

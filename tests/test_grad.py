@@ -69,7 +69,7 @@ def _non_roots(limits, dt, p, v, a):
 
     def gap(side, sign):
         state = (sign * p_, sign * v_, sign * a_)
-        x, _, case = ranges._solve(side, dt_, *state, ranges.SOLVER_UNROLL)
+        x, _, case = ranges._solve(side, dt_, *state, ranges.DEFAULT_SOLVER)
         below = ranges._residual(side, dt_, *state, x) < -ROOT_GAP
         return ((case == 0) & below).reshape(p.shape)  # case 0: a root, said the solve
 
@@ -78,7 +78,7 @@ def _non_roots(limits, dt, p, v, a):
 
 def test_every_end_called_a_root_is_one():
     """At 1 to 240 Hz (the long steps are where the bracket is widest), every
-    end returned as a root of its residual is one (ranges.SOLVER_ITERATIONS;
+    end returned as a root of its residual is one (Solver.iterations;
     benchmarks/solver_convergence.py counts the same on more states)."""
     for freq in (1.0, 2.5, 10.0, 240.0):
         limits, dt, p, v, a = _reachable_states(freq, **STATES, seed=int(10 * freq) + 1)

@@ -75,7 +75,7 @@ def _next_range(limits, dt, pos, vel, acc, x):
 
 
 @pytest.mark.slow  # two compiles on a 201-point grid: about 7 minutes on 2 cores
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "known defect (session 14): the accepted setpoints are not always one interval; "
     "on these 616 joint states 44 had grid points inside the range whose next range's "
     "end leads to a flagged or empty state (the next range itself was always OK)"))
@@ -144,7 +144,7 @@ def test_lookahead_is_wider_than_the_base_and_never_wider_than_exact():
 
 
 @pytest.mark.slow  # a gradient compile of the lookahead: about 10 minutes on 2 cores
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "known defect (session 14): the implicit gradients at the roots do not match central "
     "differences (530 of 616 ends at 1 Hz); cause not established (suspected: the residual "
     "is built from the base solver's finite-iteration ends, whose errors move the root)"))
