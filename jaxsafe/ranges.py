@@ -228,8 +228,11 @@ def _check_solver(solver) -> Solver:
         raise ValueError(f"solver.compact must be a bool, got {solver.compact!r}")
     if not (is_int(solver.chunk) and solver.chunk >= 1):
         raise ValueError(f"solver.chunk must be an int >= 1, got {solver.chunk!r}")
-    unroll = int(solver.unroll) if is_int(solver.unroll) and solver.unroll > 1 else bool(
-        solver.unroll)  # 1 iteration per trip is the rolled loop
+    unroll = solver.unroll
+    if is_int(unroll):  # k iterations per trip; 1 per trip is the rolled loop
+        unroll = int(unroll) if unroll > 1 else False
+    else:
+        unroll = bool(unroll)
     return Solver(int(solver.iterations), unroll, solver.kernel, bool(solver.compact),
                   int(solver.chunk))
 

@@ -120,6 +120,46 @@ def test_bad_input_raises_eagerly(kwargs, match):
         js.safe_acceleration_range(**args)
 
 
+@pytest.mark.parametrize("solver,match", [
+    (js.Solver(iterations=-1), "solver.iterations"),
+    (js.Solver(iterations=2.0), "solver.iterations"),
+    (js.Solver(unroll="yes"), "solver.unroll"),
+    (js.Solver(unroll=0), "solver.unroll"),
+    (js.Solver(kernel="gpu"), "solver.kernel"),
+    (js.Solver(compact=1), "solver.compact"),
+    (js.Solver(chunk=0), "solver.chunk"),
+    ({"iterations": 14}, "solver must be a jaxsafe.Solver"),
+])
+def test_bad_solver_settings_raise_eagerly(solver, match):
+    with pytest.raises(ValueError, match=match):
+        js.safe_acceleration_range(LIM, DT, np.zeros(7), np.zeros(7), np.zeros(7),
+                                   solver=solver)
+
+
+def test_solver_settings_are_a_new_program_never_a_stale_trace():
+    """Settings are a static argument: calls alternating between two of them
+    in one process each get their own program (module attributes read at
+    trace time needed jax.clear_caches() before session 26). With no
+    root-finder iterations the searched ends stay at the bracket's accepted
+    start, so on 1 Hz states, where every side searches, the range is
+    narrower; ``unroll=`` overrides the settings' field."""
+    dt = 1.0
+    limits = js.JointLimits.iiwa7(dt)
+    rng = np.random.default_rng(3)
+    pos, vel = rng.uniform(-1.0, 1.0, (2, 32, 7))
+    acc = rng.uniform(-3.0, 3.0, (32, 7))
+
+    def width(**kw):
+        lo, hi = js.safe_acceleration_range(limits, dt, pos, vel, acc, **kw)
+        return np.asarray(hi - lo)
+
+    full = width(unroll=False)
+    none = width(solver=js.Solver(iterations=0), unroll=False)
+    assert (none <= full + 1e-12).all() and (none < full - 1e-3).mean() > 0.5
+    np.testing.assert_array_equal(width(unroll=False), full)
+    np.testing.assert_array_equal(width(solver=js.Solver(iterations=0, unroll=False)), none)
+
+
 def test_interpolate_matches_step_at_the_end():
     p, v, a, a1 = 0.1, -0.4, 2.0, -3.0
     p1, v1 = js.step(p, v, a, a1, DT)
@@ -179,10 +219,12 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     upper, lower = R._sides(limits, jnp.float64(dt), jnp.float64)
     up, low, p, v, a, dt_ = R._flat_operands(pos.shape, upper, lower, pos, vel, acc,
                                              jnp.float64(dt))
-    one = jax.jit(R._both_ends_in_one_solve)(up, low, dt_, (p, v, a), (-p, -v, -a))
+    rolled = js.Solver(unroll=False)
+    one = jax.jit(R._both_ends_in_one_solve, static_argnums=5)(up, low, dt_, (p, v, a),
+                                                                (-p, -v, -a), rolled)
     per_side = jax.jit(R._upper_end, static_argnums=0)
-    hi, bad_hi = per_side(False, up, dt_, p, v, a)
-    neg_lo, bad_lo = per_side(False, low, dt_, -p, -v, -a)
+    hi, bad_hi = per_side(rolled, up, dt_, p, v, a)
+    neg_lo, bad_lo = per_side(rolled, low, dt_, -p, -v, -a)
     assert np.asarray(bad_hi).any() and np.asarray(bad_lo).any()  # flagged states too
     for got, want in zip(one, (hi, neg_lo, bad_hi, bad_lo)):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))

@@ -73,13 +73,16 @@ def test_registry_and_config_errors():
            ({"jerk_factor": -1.0}, "jerk_factor"), ({"init_pos_fraction": 1.0},
                                                     "init_pos_fraction"),
            ({"frequency": 20.0}, "frequency"), ({"freq": "20"}, "freq"),
-           ({"solver_unroll": 1}, "solver_unroll"), ({"solver_unroll": "no"}, "solver_unroll")]
+           ({"solver_unroll": 1}, "solver_unroll"), ({"solver_unroll": "no"}, "solver_unroll"),
+           ({"solver_compact": 0}, "solver_compact")]
     for overrides, field in bad:
         with pytest.raises(ValueError, match=field):
             envs.make("velocity_max", **overrides)
     # The default solver is the unrolled one (faster steps for real runs);
     # building an environment compiles nothing.
     assert envs.make("velocity_max").solver_unroll is True
+    assert envs.make("velocity_max").solver == js.Solver(unroll=True, compact=True)
+    assert envs.make("velocity_max", solver_compact=False).solver.compact is False
     env = _env(freq=240.0)
     assert env.episode_length == 1200 and env.action_size == 7
     assert env.backend == "kinematic" and env.observation_size == 36
