@@ -66,6 +66,7 @@ from envs.setpoints import (
     normalized,
     rest_state,
     soft_penalty_factor,
+    solver_of,
 )
 from envs.velocity_max import reward as shaped_reward
 
@@ -184,9 +185,7 @@ class BallOnPlate(Env):
         self._backend = cfgmod.check_choice(cfg, "backend", ("mjx",))
         self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
-        self.solver_unroll = cfgmod.check_bool(cfg, "solver_unroll")
-        self.solver = js.Solver(unroll=self.solver_unroll,
-                                compact=cfgmod.check_bool(cfg, "solver_compact"))
+        self.solver = solver_of(cfg)
         self.reference_amplitude = cfgmod.check_positive(cfg, "reference_amplitude")
         fr = cfg["reference_freq"]
         if (not isinstance(fr, (tuple, list)) or len(fr) != 2
@@ -226,6 +225,11 @@ class BallOnPlate(Env):
     @property
     def backend(self) -> str:
         return self._backend
+
+    @property
+    def solver_unroll(self) -> bool:
+        """Config field ``solver_unroll`` (the safe range's loop unrolled)."""
+        return self.solver.unroll
 
     def reset(self, rng: jax.Array) -> State:
         k_amp, k_freq, k_ball = jax.random.split(rng, 3)

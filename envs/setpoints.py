@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxsafe as js
+from envs import config as cfgmod
 from jaxsafe.kinematics import step_compensated
 
 __all__ = [
@@ -97,6 +98,13 @@ def rest_state(pos) -> SetpointState:
 def normalized(x, lo, hi):
     """``x`` mapped so that ``lo -> -1`` and ``hi -> +1`` (``x / x_max`` if symmetric)."""
     return (2.0 * x - (hi + lo)) / (hi - lo)
+
+
+def solver_of(cfg) -> js.Solver:
+    """The safe range's solver settings from an environment config: fields
+    ``solver_unroll`` and ``solver_compact`` (bools, validated naming the field)."""
+    return js.Solver(unroll=cfgmod.check_bool(cfg, "solver_unroll"),
+                     compact=cfgmod.check_bool(cfg, "solver_compact"))
 
 
 def action_range(limits: js.JointLimits, dt, state: SetpointState, mode: str, *,

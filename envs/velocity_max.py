@@ -37,7 +37,6 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-import jaxsafe as js
 from envs import config as cfgmod
 from envs.setpoints import (
     ACTION_MODES,
@@ -49,6 +48,7 @@ from envs.setpoints import (
     normalized,
     rest_state,
     soft_penalty_factor,
+    solver_of,
 )
 
 __all__ = ["VelocityMax", "EnvState", "default_config", "reward"]
@@ -146,9 +146,7 @@ class VelocityMax(Env):
         self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
         self.init_pos_fraction = cfgmod.check_fraction(cfg, "init_pos_fraction")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
-        self.solver_unroll = cfgmod.check_bool(cfg, "solver_unroll")
-        self.solver = js.Solver(unroll=self.solver_unroll,
-                                compact=cfgmod.check_bool(cfg, "solver_compact"))
+        self.solver = solver_of(cfg)
         self.config = cfg
         self.limits = float32_limits(self.dt, self.jerk_factor)
         self._dt32 = jnp.float32(self.dt)
@@ -170,6 +168,11 @@ class VelocityMax(Env):
     @property
     def backend(self) -> str:
         return self._backend
+
+    @property
+    def solver_unroll(self) -> bool:
+        """Config field ``solver_unroll`` (the safe range's loop unrolled)."""
+        return self.solver.unroll
 
     def reset(self, rng: jax.Array) -> State:
         """Start at rest; positions uniform in ``+-init_pos_fraction * p_max``."""

@@ -672,9 +672,7 @@ def _solve(side: _Side, dt, pos, vel, acc, solver: Solver):
         return xla(side, dt, pos, vel, acc)
     if kernel in ("pallas", "interpret"):
         return _solve_blockwise(solver, side, dt, pos, vel, acc)
-    if kernel != "auto":
-        raise ValueError(f"solver.kernel must be one of {KERNELS}, got {kernel!r}")
-    if not _has_cuda():
+    if not _has_cuda():  # "auto" (validated by _check_solver)
         return xla(side, dt, pos, vel, acc)
     on_gpu = solver._replace(kernel="pallas")
     return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
