@@ -3,7 +3,7 @@
 ``python benchmarks/float32_policy.py [--freqs 1,2.5,4,10,20,240] [--robots 64]``
 
 In float32 the position, velocity and jerk limits are tightened by
-``jaxsafe.ranges.LIMIT_MARGIN`` (twice the solver's float32 tolerance) and the
+``jaxsafe.tolerances.LIMIT_MARGIN`` (twice the solver's float32 tolerance) and the
 state is integrated as a double word (``step_compensated``), so that float32
 rounding never becomes a violation (``tests/test_precision.py``). This script
 measures the price: on states of float32 iiwa rollouts (random and bang-bang
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from throughput import machine  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
-from jaxsafe.ranges import LIMIT_MARGIN  # noqa: E402
+from jaxsafe.tolerances import LIMIT_MARGIN  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 # Ratios are rated only where the float64 range is at least this fraction of

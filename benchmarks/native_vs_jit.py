@@ -2,7 +2,7 @@
 
 ``python benchmarks/native_vs_jit.py [--freqs 2.5,4,10,240] [--states 100000]``
 
-The C path ports ``jaxsafe/ranges.py`` operation by operation (IEEE float64,
+The C path ports ``jaxsafe/{certificates,search,ranges}.py`` operation by operation (IEEE float64,
 no contraction). With default XLA flags, jit contracts multiply-adds into FMAs
 (on CPUs that have them) and its algebraic simplifier rewrites a few
 expressions; both change last bits, and where the root finder's accept test is

@@ -9,7 +9,7 @@ solved with ``jaxsafe.Solver(iterations=...)`` at each count, and against 40
 iterations. Per count it reports the ends the solve calls a root (case 0)
 whose residual is still more than 1e-9 / 1e-12 of the span below the
 search target (there the implicit-function gradient is not the derivative
-of the returned point; the target is ranges.SEARCH_MARGIN below the
+of the returned point; the target is tolerances.SEARCH_MARGIN below the
 acceptance level since session 20),
 and the largest shortfall of the end against 40 iterations (rad/s^2, the
 tightness lost). The bracketing loop is rolled here (``Solver(unroll=False)``)
@@ -32,7 +32,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
-from jaxsafe import ranges  # noqa: E402
+from jaxsafe import certificates, ranges, search  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 REFERENCE_ITERATIONS = 40
@@ -55,14 +55,14 @@ def rollout_states(freq: float, steps: int = 60, batch: int = 64, seed: int = 3)
 
 def _ends(solver, limits, dt, p, v, a):
     """``(x, residual, case)`` of both sides' solves, concatenated."""
-    upper, lower = ranges._sides(limits, dt, p.dtype)
+    upper, lower = certificates.sides(limits, dt, p.dtype)
     upper, lower, p_, v_, a_, dt_ = ranges._flat_operands(
         p.shape, upper, lower, p, v, a, jnp.asarray(dt, p.dtype))
     out = []
     for side, sign in ((lower, -1.0), (upper, 1.0)):
         state = (sign * p_, sign * v_, sign * a_)
-        x, _, case = ranges._solve(side, dt_, *state, solver)
-        out.append((x, ranges._residual(side, dt_, *state, x), case))
+        x, _, case = search.solve(side, dt_, *state, solver)
+        out.append((x, certificates.residual(side, dt_, *state, x), case))
     return [jnp.concatenate([o[k] for o in out]) for k in range(3)]
 
 

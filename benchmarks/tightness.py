@@ -10,7 +10,7 @@ exact set, see its docstring). Reports median, 10th percentile and minimum of
 ``jaxsafe.lookahead_acceleration_range`` on the same states) and the largest amount by which either
 end lies outside the exact range (should be 0 up to the oracle's tolerance).
 Also splits the rated states by how the exact ends are reached (the
-"smooth" columns, :func:`alternations`): the certificates of ``jaxsafe.ranges``
+"smooth" columns, :func:`alternations`): the certificates of ``jaxsafe.certificates``
 cross zero at most once, and the width they miss comes from ends that need
 a continuation changing sign more often. Writes
 ``benchmarks/results/tightness.json`` and ``.md``.

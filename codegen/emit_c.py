@@ -7,8 +7,9 @@ allocation, no global state):
   ``codegen/native_template.h``);
 * ``jaxsafe/native/jaxsafe.c``: the expression functions printed here from
   the same SymPy profiles as the JAX module, followed by the case logic of
-  ``jaxsafe/ranges.py`` ported by hand in ``codegen/native_template.c``, with
-  the solver constants taken from ``jaxsafe.ranges`` itself.
+  ``jaxsafe/certificates.py``, ``search.py`` and ``ranges.py`` ported by hand in
+  ``codegen/native_template.c``, with the solver constants taken from
+  ``jaxsafe.search``, ``jaxsafe.certificates`` and ``jaxsafe.tolerances`` themselves.
 
 Each expression is printed after the same common-subexpression elimination as
 ``codegen.emit_jax`` and with integer powers spelled out as the products
@@ -35,8 +36,9 @@ BANNER = """/* GENERATED FILE by `python -m codegen`: do not edit by hand.
  *
  * The expression functions (jsg_*) are printed by codegen/emit_c.py from the
  * SymPy derivation in codegen/derive.py; the case logic is the hand-written
- * port of jaxsafe/ranges.py in codegen/{template}; the solver constants
- * come from jaxsafe/ranges.py. Change those and re-run codegen.
+ * port of jaxsafe/{{certificates,search,ranges}}.py in codegen/{template}; the
+ * solver constants come from jaxsafe/{{search,certificates,tolerances}}.py.
+ * Change those and re-run codegen.
  */
 """
 
@@ -78,15 +80,16 @@ def _function_source(profile: Profile, printer: _Printer) -> str:
 
 
 def _constants() -> str:
-    from jaxsafe import ranges
+    from jaxsafe import certificates, search, tolerances
 
-    tol = ranges.FEASIBILITY_TOL[np.dtype(np.float64)]
+    tol = tolerances.FEASIBILITY_TOL[np.dtype(np.float64)]
     return "\n".join([
-        "/* Solver constants of jaxsafe/ranges.py (float64), see the comments there. */",
-        f"#define JS_SOLVER_ITERATIONS {int(ranges.DEFAULT_SOLVER.iterations)}",
-        f"#define JS_BRAKE_SCALE_ITERATIONS {int(ranges.BRAKE_SCALE_ITERATIONS)}",
+        "/* Solver constants of jaxsafe/{search,certificates,tolerances}.py (float64),\n"
+        " * see the comments there. */",
+        f"#define JS_SOLVER_ITERATIONS {int(search.DEFAULT_SOLVER.iterations)}",
+        f"#define JS_BRAKE_SCALE_ITERATIONS {int(certificates.BRAKE_SCALE_ITERATIONS)}",
         f"#define JS_FEASIBILITY_TOL {float(tol)!r}",
-        f"#define JS_SEARCH_MARGIN {float(ranges.SEARCH_MARGIN)!r}",
+        f"#define JS_SEARCH_MARGIN {float(tolerances.SEARCH_MARGIN)!r}",
     ])
 
 

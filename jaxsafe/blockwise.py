@@ -56,7 +56,7 @@ def blockwise(fn: Callable[..., Sequence[jnp.ndarray]], operands: Sequence[jnp.n
 
     Not differentiable (JAX cannot differentiate through the batching rule):
     a caller that needs derivatives defines them with ``jax.custom_jvp``, as
-    :mod:`jaxsafe.ranges` does.
+    :mod:`jaxsafe.search` does.
 
     Returns:
       The outputs of ``fn``, each of shape ``(n,)``. The last block is padded

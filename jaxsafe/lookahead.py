@@ -29,7 +29,7 @@ defects (``xfail`` tests in ``tests/test_lookahead.py``, measured at 1 Hz on
   the tests did not meet one. All such setpoints lie outside the base
   range; the states they lead to are base-OK states from which the base
   range itself is not safe (its end leads to an EMPTY state, a true dead
-  end at 33 of 223; ``jaxsafe.ranges``, "Why no dead ends"), so checking
+  end at 33 of 223; ``jaxsafe.certificates``, "Why no dead ends"), so checking
   more setpoints would not make the extension sound;
 * the implicit gradients at the roots do not match central differences
   (530 of 616 ends); they are finite.
@@ -47,18 +47,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsafe.certificates import sides
 from jaxsafe.kinematics import interval_extrema, step
 from jaxsafe.limits import JointLimits
 from jaxsafe.ranges import (
-    FEASIBILITY_TOL,
     Status,
     _check_inputs,
     _float_dtype,
     _range_from_sides,
     _range_with_status,
-    _search_bounds,
-    _sides,
 )
+from jaxsafe.search import search_bounds
+from jaxsafe.tolerances import FEASIBILITY_TOL
 
 __all__ = ["lookahead_acceleration_range", "lookahead_acceleration_range_with_status",
            "LOOKAHEAD_ITERATIONS", "WIDTH_MARGIN"]
@@ -67,7 +67,7 @@ def _bracket(g, xl, gl, xh, gh, iterations: int, unroll: bool):
     """Accepted end of ``[xl, xh]`` after ``iterations`` bracketing steps.
 
     (The base range's search until session 24; its residual has one part,
-    so the base range's :func:`jaxsafe.ranges._illinois_on_parts` would not
+    so the base range's :func:`jaxsafe.search._illinois_on_parts` would not
     help it.)
 
     ``g`` is accepted where ``<= 0``; the invariant ``gl <= 0 < gh`` (values of
@@ -152,7 +152,7 @@ def _setup(limits, dt, pos, vel, acc):
     dtype = _float_dtype(pos, vel, acc)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
-    upper, lower = _sides(limits, dt, dtype)
+    upper, lower = sides(limits, dt, dtype)
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
     cast = lambda t: jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), t)  # noqa: E731
     return dtype, cast(upper), cast(lower), *cast((dt, pos, vel, acc))
@@ -211,8 +211,8 @@ def _brackets(prepared, lo, hi):
     """
     dtype, upper, lower, dt, pos, vel, acc = prepared
     start = jnp.stack([hi, -lo])
-    caps = jnp.stack([_search_bounds(upper, dt, pos, vel, acc)[2],
-                      _search_bounds(lower, dt, -pos, -vel, -acc)[2]])
+    caps = jnp.stack([search_bounds(upper, dt, pos, vel, acc)[2],
+                      search_bounds(lower, dt, -pos, -vel, -acc)[2]])
     sign = jnp.array([1.0, -1.0], dtype).reshape((2,) + (1,) * pos.ndim)
     return sign, start, jnp.maximum(caps, start)
 

@@ -7,7 +7,7 @@ runs elementwise-heavy programs far slower with the fusion emitters
 knows it (:mod:`jaxsafe.xla_flags`).
 
 Compilation cache: most of the suite's time is XLA compiling the range
-solve (jaxsafe/ranges.py) into one program per test's
+solve (jaxsafe/search.py) into one program per test's
 shapes. Tests in different files (and so in different pytest-xdist workers)
 that build the same program share it through JAX's persistent cache in one
 fresh directory per run: the controller creates it and removes it at exit,

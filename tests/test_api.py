@@ -181,18 +181,18 @@ def test_interval_extrema_match_dense_sampling():
 
 def test_acceptance_never_exceeds_the_tolerance():
     # Whatever the state, an accepted upper end has a residual <= tol.
-    from jaxsafe import ranges as R
+    from jaxsafe import certificates, tolerances
     rng = np.random.default_rng(5)
     n = 4000
     pos = rng.uniform(-3.2, 3.2, (n, 7))
     vel = rng.uniform(-2.0, 2.0, (n, 7))
     acc = rng.uniform(-15.0, 15.0, (n, 7))
     lo, hi, status = js.safe_acceleration_range_with_status(LIM, DT, pos, vel, acc)
-    upper, lower = R._sides(LIM, DT, jnp.float64)
-    tol = R.FEASIBILITY_TOL[np.dtype(np.float64)]
+    upper, lower = certificates.sides(LIM, DT, jnp.float64)
+    tol = tolerances.FEASIBILITY_TOL[np.dtype(np.float64)]
     ok = np.asarray(status) == 0
-    r_hi = np.asarray(R._residual(upper, DT, pos, vel, acc, hi))
-    r_lo = np.asarray(R._residual(lower, DT, -pos, -vel, -acc, -lo))
+    r_hi = np.asarray(certificates.residual(upper, DT, pos, vel, acc, hi))
+    r_lo = np.asarray(certificates.residual(lower, DT, -pos, -vel, -acc, -lo))
     assert ok.sum() > 1000
     assert (r_hi[ok] <= tol).all() and (r_lo[ok] <= tol).all()
 
@@ -205,7 +205,7 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     and random ones (some flagged)."""
     from helpers import actions
 
-    from jaxsafe import ranges as R
+    from jaxsafe import certificates, ranges, search
 
     dt = 0.4
     limits = js.JointLimits.iiwa7(dt)
@@ -216,13 +216,13 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     pos, vel, acc = (np.concatenate([np.asarray(x)[:-1].reshape(-1, 7),
                                      rng.uniform(-s, s, (256, 7))])
                      for x, s in ((tr.pos, 3.2), (tr.vel, 2.0), (tr.acc, 15.0)))
-    upper, lower = R._sides(limits, jnp.float64(dt), jnp.float64)
-    up, low, p, v, a, dt_ = R._flat_operands(pos.shape, upper, lower, pos, vel, acc,
-                                             jnp.float64(dt))
+    upper, lower = certificates.sides(limits, jnp.float64(dt), jnp.float64)
+    up, low, p, v, a, dt_ = ranges._flat_operands(pos.shape, upper, lower, pos, vel, acc,
+                                                  jnp.float64(dt))
     rolled = js.Solver(unroll=False)
-    one = jax.jit(R._both_ends_in_one_solve, static_argnums=5)(up, low, dt_, (p, v, a),
-                                                                (-p, -v, -a), rolled)
-    per_side = jax.jit(R._upper_end, static_argnums=0)
+    one = jax.jit(ranges._both_ends_in_one_solve, static_argnums=5)(up, low, dt_, (p, v, a),
+                                                                     (-p, -v, -a), rolled)
+    per_side = jax.jit(search.upper_end, static_argnums=0)
     hi, bad_hi = per_side(rolled, up, dt_, p, v, a)
     neg_lo, bad_lo = per_side(rolled, low, dt_, -p, -v, -a)
     assert np.asarray(bad_hi).any() and np.asarray(bad_lo).any()  # flagged states too

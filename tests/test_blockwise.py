@@ -28,10 +28,10 @@ def _states(dtype, freq=4.0, steps=30, robots=24):
 
 
 # The XLA side of each comparison runs the solver's loop rolled (unroll=False):
-# the kernel's body is that rolled loop (ranges._solve_blockwise; it ignores
+# the kernel's body is that rolled loop (search._solve_blockwise; it ignores
 # ``unroll``), and the rolled program compiles in a fraction of the unrolled
 # one's time (rolled and unrolled XLA programs may round apart:
-# ranges.py, Solver.unroll).
+# search.py, Solver.unroll).
 ROLLED = False
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from helpers import actions
 
 import jaxsafe as js
-from jaxsafe import ranges
+from jaxsafe import certificates, ranges, search
 
 # Limits and dt are arguments, not constants: one compile serves every frequency.
 _rollout = jax.jit(lambda limits, dt, z, a: js.rollout(limits, dt, z, z, z, a))
@@ -51,7 +51,7 @@ def test_gradients_are_finite_on_1e5_reachable_states():
 
 
 # Of the limit's span. A converged root's residual is within rounding of the
-# search target (tol / 4 ~ 3.6e-15 in float64, ranges.SEARCH_MARGIN); with 12
+# search target (tol / 4 ~ 3.6e-15 in float64, tolerances.SEARCH_MARGIN); with 12
 # bracketing iterations (before session 20) ends stopped 1e-9 to 5e-5 short.
 ROOT_GAP = 1e-9
 
@@ -60,17 +60,17 @@ ROOT_GAP = 1e-9
 def _non_roots(limits, dt, p, v, a):
     """Per end ``(lo, hi)``: True where the solve calls the end a root (case 0)
     but its residual is more than ROOT_GAP below the target. There the
-    implicit-function gradient (ranges._upper_end_jvp), evaluated away from
+    implicit-function gradient (search._upper_end_jvp), evaluated away from
     the root, would not be the returned point's derivative."""
-    upper, lower = ranges._sides(limits, dt, p.dtype)
+    upper, lower = certificates.sides(limits, dt, p.dtype)
     # The solve's own layout, as the public range lays it out.
     upper, lower, p_, v_, a_, dt_ = ranges._flat_operands(p.shape, upper, lower, p, v, a,
                                                           jnp.asarray(dt, p.dtype))
 
     def gap(side, sign):
         state = (sign * p_, sign * v_, sign * a_)
-        x, _, case = ranges._solve(side, dt_, *state, ranges.DEFAULT_SOLVER)
-        below = ranges._residual(side, dt_, *state, x) < -ROOT_GAP
+        x, _, case = search.solve(side, dt_, *state, search.DEFAULT_SOLVER)
+        below = certificates.residual(side, dt_, *state, x) < -ROOT_GAP
         return ((case == 0) & below).reshape(p.shape)  # case 0: a root, said the solve
 
     return gap(lower, -1.0), gap(upper, 1.0)

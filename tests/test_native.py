@@ -180,7 +180,7 @@ def test_nonfinite_state_gives_the_jax_fallback_and_status():
     acc = np.full(7, 30.0)  # outside the acceleration limits: clipped fallback
     acc[1] = np.nan
     lo, hi, st = native.safe_acceleration_range_with_status(limits, dt, pos, 0.0, acc)
-    # As in ranges.py: the current acceleration clipped into its limits, 0 if not finite.
+    # As in jaxsafe/ranges.py: the current acceleration clipped into its limits, 0 if not finite.
     np.testing.assert_array_equal(st[:2], [js.Status.NONFINITE] * 2)
     np.testing.assert_array_equal(lo[:2], [limits.acc_max[0], 0.0])
     np.testing.assert_array_equal(hi[:2], [limits.acc_max[0], 0.0])

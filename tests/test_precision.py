@@ -4,7 +4,7 @@
 sums into fused multiply-adds, which broke the textbook forms), the
 double-word :func:`jaxsafe.kinematics.step_compensated` must follow the exact
 integration of its setpoints, and float32 rollouts must keep the *untightened*
-limits with no violation at all (``jaxsafe.ranges.LIMIT_MARGIN``).
+limits with no violation at all (``jaxsafe.tolerances.LIMIT_MARGIN``).
 """
 
 from fractions import Fraction
@@ -18,7 +18,7 @@ from helpers import actions, random_limits, reference_violations
 import jaxsafe as js
 from jaxsafe import _twofloat as tf
 from jaxsafe.kinematics import step_compensated
-from jaxsafe.ranges import LIMIT_MARGIN
+from jaxsafe.tolerances import LIMIT_MARGIN
 
 F = lambda x: Fraction(float(x))
 

@@ -83,7 +83,7 @@ def test_float32_start_at_rest_inside_the_margin_band_is_safe(freq):
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt).astype(np.float32)
     span = limits.pos_max - limits.pos_min
-    band = float(js.ranges.LIMIT_MARGIN[np.dtype(np.float32)])
+    band = float(js.tolerances.LIMIT_MARGIN[np.dtype(np.float32)])
     for frac in (0.1, 0.5, 0.9):
         for action, pos in ((-1.0, limits.pos_min + frac * band * span),
                             (1.0, limits.pos_max - frac * band * span)):
@@ -100,11 +100,11 @@ def test_float32_start_at_rest_inside_the_margin_band_is_safe(freq):
 
 # Robots of `benchmarks/safety_campaign.py --joint-steps 1e9 --robots 4096
 # --steps 2000 --dtype float32` that broke a limit (up to 2.0 of the velocity
-# span) before the fixes in ranges._solve: three started at rest inside the
+# span) before the fixes in search.solve: three started at rest inside the
 # float32 margin band; three reached a sliver of accepted setpoints far from
 # the bottom of the bracket. Two more broke a position limit by 7.6e-6 of the
 # span with the first return certificate, counted only where its velocity
-# ended <= 0 (see ranges._return_certificate_peak).
+# ended <= 0 (see certificates._return_certificate_peak).
 CAMPAIGN_REPLAYS = ["12:933", "0:668", "12:3175", "6:88", "2:785", "13:390", "8:7", "4:318"]
 
 
@@ -254,7 +254,7 @@ def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on():
     those must still be safe: the range lies inside the exact one (whose
     setpoints form an interval), and the sliver's setpoints and both ends lead
     to states with status OK and non-empty ranges."""
-    from jaxsafe import ranges
+    from jaxsafe import certificates, tolerances
 
     dt, j = 1.0, 0
     limits = js.JointLimits.iiwa7(dt)
@@ -263,9 +263,9 @@ def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on():
     lo, hi, status = (float(x) for x in
                       js.safe_acceleration_range_with_status(one, dt, p, v, a, unroll=False))
     assert status == js.Status.OK
-    upper, _ = ranges._sides(one, jnp.float64(dt), jnp.float64)
-    level = 0.5 * ranges.FEASIBILITY_TOL[np.dtype(np.float64)]
-    r_sliver = [float(ranges._residual(upper, jnp.float64(dt), p, v, a, jnp.float64(x)))
+    upper, _ = certificates.sides(one, jnp.float64(dt), jnp.float64)
+    level = 0.5 * tolerances.FEASIBILITY_TOL[np.dtype(np.float64)]
+    r_sliver = [float(certificates.residual(upper, jnp.float64(dt), p, v, a, jnp.float64(x)))
                 for x in SLIVER]
     # Premise: the sliver is rejected, and lies inside the range.
     assert r_sliver[0] > level and lo < SLIVER[0] < SLIVER[1] < hi, (r_sliver, lo, hi)

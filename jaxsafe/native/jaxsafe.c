@@ -2,15 +2,17 @@
  *
  * The expression functions (jsg_*) are printed by codegen/emit_c.py from the
  * SymPy derivation in codegen/derive.py; the case logic is the hand-written
- * port of jaxsafe/ranges.py in codegen/native_template.c; the solver constants
- * come from jaxsafe/ranges.py. Change those and re-run codegen.
+ * port of jaxsafe/{certificates,search,ranges}.py in codegen/native_template.c; the
+ * solver constants come from jaxsafe/{search,certificates,tolerances}.py.
+ * Change those and re-run codegen.
  */
 #include "jaxsafe.h"
 
 #include <float.h>
 #include <math.h>
 
-/* Solver constants of jaxsafe/ranges.py (float64), see the comments there. */
+/* Solver constants of jaxsafe/{search,certificates,tolerances}.py (float64),
+ * see the comments there. */
 #define JS_SOLVER_ITERATIONS 14
 #define JS_BRAKE_SCALE_ITERATIONS 40
 #define JS_FEASIBILITY_TOL 1.4210854715202004e-14
@@ -89,7 +91,8 @@ static inline double jsg_brake_floor_steps_real(double v_lim, double step_jerk, 
 }
 
 /* ------------------------------------------------------------------------
- * Case logic: a step-by-step port of jaxsafe/ranges.py (hand-written in
+ * Case logic: a step-by-step port of jaxsafe/certificates.py, search.py
+ * and ranges.py (hand-written in
  * codegen/native_template.c). Each function names its Python counterpart.
  * jnp.where(c, a, b) becomes c ? a : b; where only one branch's value is
  * used, only that branch is computed (the result is the same).
@@ -134,13 +137,13 @@ static inline void js_interval_max(double pos, double vel, double acc, double ac
     *vel_max = vm;
 }
 
-/* ranges._brake_floor */
+/* certificates._brake_floor */
 static double js_brake_floor(double v_opp, double j_up, double dt, double a_min) {
     double steps = js_max(ceil(jsg_brake_floor_steps_real(v_opp, j_up, dt)), 1.0);
     return js_min(-a_min, jsg_brake_floor(v_opp, j_up, dt, steps));
 }
 
-/* ranges._rebound_excursion */
+/* certificates._rebound_excursion */
 static double js_rebound_excursion(double b, double b_other, double j_up, double dt) {
     double n_b = ceil(b / j_up);
     double drop = b * (n_b - 0.5) - j_up * n_b * (n_b - 1.0) / 2.0;
@@ -149,7 +152,7 @@ static double js_rebound_excursion(double b, double b_other, double j_up, double
     return speed * dt * (1.0 + n_b + n_o) + speed * speed / (2.0 * b_other);
 }
 
-/* ranges._make_side */
+/* certificates._make_side */
 static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp, double a_min,
                          double a_max, double j_dn, double j_up, double brake, double brake_opp,
                          double dt, jaxsafe_side *s) {
@@ -172,7 +175,7 @@ static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp,
     s->jerk = j_dn / dt;
 }
 
-/* ranges._sides: fits(scale) */
+/* certificates.sides: fits(scale) */
 static int js_fits(double scale, double b_up, double b_lo, double j_up, double j_dn, double dt,
                    double span) {
     double e_up = js_rebound_excursion(scale * b_up, scale * b_lo, j_up, dt);
@@ -196,7 +199,7 @@ static int js_limits_valid(const jaxsafe_limits *f) {
     return 1;
 }
 
-/* ranges._sides */
+/* certificates.sides */
 int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
     if (!js_limits_valid(f)) return JAXSAFE_EINVAL_LIMITS;
     if (!(isfinite(dt) && dt > 0)) return JAXSAFE_EINVAL_DT;
@@ -222,7 +225,7 @@ int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
     return 0;
 }
 
-/* ranges._rebound_velocity */
+/* certificates._rebound_velocity */
 static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, double pos) {
     if (s->p_finite == 0.0) return s->v_opp;
     (void)dt; /* lin = dt * steps is hoisted into the side (js_make_side) */
@@ -232,7 +235,7 @@ static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, doubl
     return js_max(s->v_opp, -speed);
 }
 
-/* ranges._rebound_floor */
+/* certificates._rebound_floor */
 static inline double js_rebound_floor(const jaxsafe_side *s, double dt, double vel, double acc,
                                       double v_floor) {
     double margin = js_max((vel + dt * acc / 2.0 - v_floor) / dt, 0.0);
@@ -240,18 +243,18 @@ static inline double js_rebound_floor(const jaxsafe_side *s, double dt, double v
     return -jsg_rebound_floor(margin, s->j_up, steps);
 }
 
-/* ranges._crossing_setpoint */
+/* certificates._crossing_setpoint */
 static inline double js_crossing_setpoint(const jaxsafe_side *s, double ramp, double floor_) {
     return js_min(js_max(js_max(ramp, s->a_min), floor_), 0.0);
 }
 
-/* ranges._brake_step */
+/* certificates._brake_step */
 static inline double js_brake_step(const jaxsafe_side *s, double acc) {
     double b = s->brake;
     return acc >= -b ? js_max(acc - s->j_dn, -b) : js_min(-b, acc + s->j_up);
 }
 
-/* ranges._velocity_certificate_peak */
+/* certificates._velocity_certificate_peak */
 static inline double js_velocity_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
                                                   double vel1, double x) {
     if (!(x > 0)) return vel1;
@@ -264,7 +267,7 @@ static inline double js_velocity_certificate_peak(const jaxsafe_side *s, double 
     return jsg_interval_velocity_extremum(v_m, a_m, cross, dt);
 }
 
-/* ranges._position_certificate_peak */
+/* certificates._position_certificate_peak */
 static inline double js_position_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
                                                   double vel1, double x) {
     double b = s->brake;
@@ -295,13 +298,13 @@ static inline double js_position_certificate_peak(const jaxsafe_side *s, double 
     /* Stage 3: hold the floor until the velocity crosses zero. */
     double p_stage3 = v_h > 0 ? jsg_hold_peak(p_h, v_h, y) : p_h;
     double peak = js_max(js_max(p_stage1, p_stage2), p_stage3);
-    /* From below the floor: the rebound check (ranges.py says why). */
+    /* From below the floor: the rebound check (certificates.py says why). */
     if (x >= -b || v_h >= 0) return peak;
     double floor_ = js_rebound_floor(s, dt, v_r, a_r, s->v_opp);
     return y >= floor_ ? peak : INFINITY;
 }
 
-/* ranges._return_setpoint */
+/* certificates._return_setpoint */
 static inline double js_return_setpoint(const jaxsafe_side *s, double dt, double pos, double vel,
                                         double acc) {
     double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos));
@@ -309,7 +312,7 @@ static inline double js_return_setpoint(const jaxsafe_side *s, double dt, double
     return js_min(c, 0.0);
 }
 
-/* ranges._stop_drift */
+/* certificates._stop_drift */
 static inline double js_stop_drift(const jaxsafe_side *s, double dt, double vel) {
     if (!(vel > 0)) return 0.0;
     double b = s->brake;
@@ -318,7 +321,7 @@ static inline double js_stop_drift(const jaxsafe_side *s, double dt, double vel)
     return vel * t + vel * vel / b;
 }
 
-/* ranges._return_certificate_peak */
+/* certificates._return_certificate_peak */
 static inline double js_return_certificate_peak(const jaxsafe_side *s, double dt, double pos1,
                                                 double vel1, double x) {
     double c = js_return_setpoint(s, dt, pos1, vel1, x);
@@ -330,7 +333,7 @@ static inline double js_return_certificate_peak(const jaxsafe_side *s, double dt
     return peak;
 }
 
-/* ranges._certificate_tail */
+/* certificates.certificate_tail */
 static inline double js_certificate_tail(const jaxsafe_side *s, double dt, double pos, double vel,
                                          double acc) {
     double pos_next = js_brake_step(s, acc);
@@ -371,14 +374,14 @@ static inline double js_position_peak_bound(const jaxsafe_side *s, double dt, do
  * (each about 1e-15 of the span), a million times over. */
 #define JS_CLEAR_MARGIN 1e-9
 
-/* ranges._first_largest */
+/* certificates.first_largest */
 static inline int js_first_largest(const double c[3]) {
     return c[2] > js_max(c[0], c[1]) ? 2 : (c[1] > c[0] ? 1 : 0);
 }
 
-/* ranges._residual_parts: (velocity, interval position, certificate
+/* certificates.residual_parts: (velocity, interval position, certificate
  * position), each a peak minus its limit over the span (-1 for the position
- * parts of a continuous joint), into parts; their maximum, ranges._residual,
+ * parts of a continuous joint), into parts; their maximum, certificates.residual,
  * into *max. With may_skip, evaluated lazily: the position parts matter only
  * where one exceeds the velocity part, so
  * - where an upper bound on the position certificate's peak
@@ -441,7 +444,7 @@ static int js_residual_lazy(const jaxsafe_side *s, double dt, double pos, double
     return js_residual_eval(s, dt, pos, vel, acc, x, 1, parts, max);
 }
 
-/* ranges._accepted_upper_bound */
+/* certificates.accepted_upper_bound */
 static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, double pos,
                                              double vel, double acc, double tol) {
     double v_max = s->v_lim + tol * s->v_scale;
@@ -472,7 +475,7 @@ static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, d
 /* A quick, conservative test that the top setpoint x is accepted with room to
  * spare; used before any residual (no JAX counterpart: it changes no result).
  *
- * Upper bounds, all from the certificates' shapes (ranges.py):
+ * Upper bounds, all from the certificates' shapes (certificates.py):
  * - velocity: over the interval to x at most max(vel, vel1, vel + dt acc+ / 2)
  *   (a crossing from acc > 0 down to x < 0 peaks at most half an interval of acc);
  *   under the velocity certificate at most vel1 + dt (x^2 / (2 j_dn) + min(x / 2,
@@ -513,13 +516,13 @@ static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, 
  * counterpart: the JAX path runs a fixed count. */
 #define JS_EXIT_RTOL 1e-13
 
-/* ranges._solve: the largest setpoint the search returns on one side; *infeasible set
+/* search.solve: the largest setpoint the search returns on one side; *infeasible set
  * when even the bottom's residual exceeds the tolerance (and the cap is not
  * accepted either). */
 static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel, double acc,
                        int *infeasible) {
     const double tol = JS_FEASIBILITY_TOL;
-    /* ranges._bounds */
+    /* certificates.bounds */
     double top = js_min(acc + s->j_up, s->a_max);
     double bottom = js_min(js_max(acc - s->j_dn, s->a_min), top);
     *infeasible = 0;
@@ -527,7 +530,7 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
     double p_cap[3], p_bot[3], p_tail[3], r_cap, r_bot, r_tail;
     js_residual_lazy(s, dt, pos, vel, acc, cap, p_cap, &r_cap);
-    /* The search target (ranges.SEARCH_MARGIN) lies in [tol / 4, 3 tol / 4]:
+    /* The search target (tolerances.SEARCH_MARGIN) lies in [tol / 4, 3 tol / 4]:
      * a cap at or below tol / 4 is returned whatever the level (case 1 if
      * cap == top, else case 0), and then the side is not flagged, whatever the
      * bottom's residual. */
@@ -539,13 +542,13 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     double tail = js_clip(js_certificate_tail(s, dt, pos, vel, acc), bottom, top);
     int known_tail = js_residual_lazy(s, dt, pos, vel, acc, tail, p_tail, &r_tail);
     /* Past tol / 2 but not flagged: accept what ties with the tail or the
-     * bottom (ranges._solve explains why); search below that level. */
+     * bottom (search.solve explains why); search below that level. */
     double level = js_clip(js_max(r_tail, r_bot), 0.5 * tol, tol);
     double target = level - JS_SEARCH_MARGIN * tol;
     double g_cap = r_cap - target;
     if (g_cap <= 0) return cap;
-    /* ranges._illinois_on_parts, from the certificate tail where it is
-     * accepted (ranges._solve says why). An accepted start above the target
+    /* search._illinois_on_parts, from the certificate tail where it is
+     * accepted (search.solve says why). An accepted start above the target
      * is itself the end (cases 3, 4). */
     int from_tail = (r_tail <= level) && (tail > bottom) && (tail < cap);
     double x0 = from_tail ? tail : bottom;

@@ -2,8 +2,9 @@
  *
  * The expression functions (jsg_*) are printed by codegen/emit_c.py from the
  * SymPy derivation in codegen/derive.py; the case logic is the hand-written
- * port of jaxsafe/ranges.py in codegen/native_template.h; the solver constants
- * come from jaxsafe/ranges.py. Change those and re-run codegen.
+ * port of jaxsafe/{certificates,search,ranges}.py in codegen/native_template.h; the
+ * solver constants come from jaxsafe/{search,certificates,tolerances}.py.
+ * Change those and re-run codegen.
  */
 /* Public interface of the jaxsafe scalar C path: the safe range of the next
  * acceleration setpoint of one joint, for hard-real-time robot code.
@@ -65,7 +66,7 @@ typedef struct {
     double j_up;      /* largest setpoint increase per step, jerk_max dt */
     double brake;     /* brake floor magnitude (position certificate) */
     double brake_opp; /* the opposite side's brake floor */
-    /* Hoisted per-limit-set terms (same operations as ranges.py, done once): */
+    /* Hoisted per-limit-set terms (same operations as certificates.py, done once): */
     double rebound_lin; /* _rebound_velocity's lin = dt (2 + ceil(brake_opp / j_up)
                            + ceil(-a_min / j_up)) */
     double jerk;        /* _position_certificate_peak's jerk = j_dn / dt */

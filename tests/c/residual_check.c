@@ -1,5 +1,5 @@
 /* Checks that the C path's lazy residual (js_residual_lazy) agrees with the
- * residual parts evaluated in full (js_residual_parts, as ranges._residual_parts
+ * residual parts evaluated in full (js_residual_parts, as certificates.residual_parts
  * writes them; tests/test_native.py): the same maximum and velocity parts,
  * the same position parts where it evaluates them, and where it skips them,
  * full position parts at most the velocity part, so the first largest part

@@ -4,7 +4,7 @@
  * Reads records (records.h) from stdin and writes, per record and side (upper, then the
  * mirrored lower), one line "clear r_top r_edge":
  *   clear:  1 if js_top_is_clear accepts the side's top setpoint;
- *   r_top:  the residual (ranges._residual) of that top;
+ *   r_top:  the residual (certificates.residual) of that top;
  *   r_edge: the residual of the top at the edge of the clear region along the
  *           ray from rest at the middle of the position limits to the state
  *           (the largest scale found by bisection that is still clear; NAN if

@@ -1,0 +1,413 @@
+"""One side of a joint's limits and the certificates that accept a setpoint.
+
+How the upper end is found (the lower end is the same computation on the
+mirrored joint, ``-pos, -vel, -acc`` with the limits swapped and negated):
+a candidate ``x`` for the next setpoint is accepted when the interval to it
+and a certificate continuation after it stay below ``vel_max`` and
+``pos_max`` at every instant:
+
+* velocity certificate: the acceleration ramps down at the fastest jerk; in
+  the interval where it crosses zero it goes no lower than the *rebound
+  floor*, the lowest setpoint from which a careful return (ramp back to exactly
+  0 at the fastest jerk) still keeps the velocity above ``vel_min`` and above
+  the speed from which the opposite side could still stop before ``pos_min``
+  (:func:`_rebound_velocity`); its peak is exact;
+* position certificate: the acceleration ramps down at the fastest jerk to the
+  *brake floor* ``-b`` and holds it until the velocity crosses zero; ``b`` is
+  the largest braking whose worst rebound keeps ``vel >= vel_min``, scaled
+  down together with the opposite side's floor where a rebound plus the
+  opposite stop would not fit in the position span (:func:`sides`); the peak
+  position is the exact maximum of the cubic pieces;
+* return certificate (also for the position, whichever peaks lower): one step
+  down to a setpoint chosen for this state (fastest ramp, but not below the
+  rebound floor, ``a_min`` or ``-j_up``), one step back to 0, counted where the
+  velocity then ends at or below 0. Where the brake floor, sized for the worst
+  state, brakes too gently (long steps: ``b`` is 0.2-0.4 of ``-a_min`` at
+  2.5 Hz for the iiwa), this one brakes as hard as the rebound allows
+  (``benchmarks/tightness.py``).
+
+Why no dead ends: the setpoint accepted now promises its certificate; one
+step later the certificate's next setpoint (:func:`certificate_tail`) is
+accepted by this side by construction, and the floors above make the opposite
+side accept it too. This is verified, not proven in general: by the rollouts
+of ``tests/test_safety.py`` (1 Hz to 1 kHz) and ``benchmarks/safety_campaign.py``,
+all from rest. It does not hold from every state with status OK: each side's
+certificate keeps only that side's limits, and where the two continue
+differently no single continuation may keep both. Found at 1 Hz from a state
+the experimental lookahead range led to (joint moving fast toward ``pos_min``:
+the lower side's return overshoots ``vel_max`` because its rebound floor is
+unattainable, the upper side's ramp-down would cross ``pos_min``); the range's
+lower end there is 3.9e-5 rad/s^2 below the exact one and leads to a dead end
+(``tests/test_safety.py``, ``xfail``).
+
+The residual of a candidate (:func:`residual`, the worst violation as a
+fraction of the span) is what :mod:`jaxsafe.search` finds the root of.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsafe._generated import kinematics as gen
+from jaxsafe.kinematics import interval_extrema, safe_sqrt, step
+from jaxsafe.limits import JointLimits
+from jaxsafe.tolerances import LIMIT_MARGIN
+
+__all__ = ["Side", "sides", "residual_parts", "residual", "largest", "first_largest",
+           "bounds", "accepted_upper_bound", "certificate_tail", "clipped_tail"]
+
+
+class Side(NamedTuple):
+    """One side of a joint's limits, seen as an upper side (mirrored for lower)."""
+
+    p_lim: jnp.ndarray  # upper position limit (finite placeholder if continuous)
+    p_finite: jnp.ndarray  # bool: the position limit exists
+    p_scale: jnp.ndarray  # position span (1 if continuous)
+    v_lim: jnp.ndarray  # upper velocity limit
+    v_opp: jnp.ndarray  # the opposite (lower) velocity limit, < 0
+    v_scale: jnp.ndarray  # velocity span
+    a_min: jnp.ndarray  # acceleration floor (< 0)
+    a_max: jnp.ndarray  # acceleration ceiling (> 0)
+    j_dn: jnp.ndarray  # largest setpoint decrease per step, |jerk_min| dt
+    j_up: jnp.ndarray  # largest setpoint increase per step, jerk_max dt
+    brake: jnp.ndarray  # brake floor magnitude b (position certificate)
+    brake_opp: jnp.ndarray  # the opposite side's brake floor
+
+
+def _brake_floor(v_opp, j_up, dt, a_min):
+    """Velocity-based brake floor: the worst rebound keeps ``vel >= v_opp``."""
+    steps = jnp.maximum(jnp.ceil(gen.brake_floor_steps_real(v_opp, j_up, dt)), 1.0)
+    return jnp.minimum(-a_min, gen.brake_floor(v_opp, j_up, dt, steps))
+
+
+def _rebound_excursion(b, b_other, j_up, dt):
+    """Upper bound (rad) on how far below its peak the position certificate
+    takes the joint before the opposite side's certificate stops it.
+
+    After the peak: the rest of the crossing interval and a careful return
+    from ``-b`` (``n_b`` steps), at speeds up to ``R = dt (b + drop)``; then the
+    opposite certificate ramps to its floor ``b_other`` (``n_o`` steps) and
+    holds it, ``R^2 / (2 b_other)``.
+    """
+    n_b = jnp.ceil(b / j_up)
+    drop = b * (n_b - 0.5) - j_up * n_b * (n_b - 1.0) / 2.0
+    speed = dt * (b + drop)
+    n_o = jnp.ceil(b_other / j_up)
+    return speed * dt * (1.0 + n_b + n_o) + speed * speed / (2.0 * b_other)
+
+
+# Bisection steps for the common scale of both brake floors (span-limited);
+# 40 halvings leave the scale within 1e-12 of the largest that fits.
+BRAKE_SCALE_ITERATIONS = 40
+
+
+def _make_side(p_lim, p_opp, v_lim, v_opp, a_min, a_max, j_dn, j_up, brake,
+               brake_opp) -> Side:
+    p_finite = jnp.isfinite(p_lim) & jnp.isfinite(p_opp)
+    span = p_lim - p_opp
+    p_scale = jnp.where(jnp.isfinite(span), span, 1.0)
+    return Side(jnp.where(p_finite, p_lim, 0.0), p_finite, p_scale, v_lim, v_opp,
+                 v_lim - v_opp, a_min, a_max, j_dn, j_up, brake, brake_opp)
+
+
+def _tightened(f: dict, margin: float) -> dict:
+    """Limits moved inward by ``margin`` of their span (position and velocity;
+    jerk scaled by ``1 - margin``); continuous joints stay continuous."""
+    if margin == 0.0:
+        return f
+    out = dict(f)
+    for name in ("pos", "vel"):
+        lo, hi = f[f"{name}_min"], f[f"{name}_max"]
+        span = hi - lo
+        shift = jnp.where(jnp.isfinite(span), margin * span, 0.0)
+        out[f"{name}_min"], out[f"{name}_max"] = lo + shift, hi - shift
+    out["jerk_min"], out["jerk_max"] = (f["jerk_min"] * (1.0 - margin),
+                                        f["jerk_max"] * (1.0 - margin))
+    return out
+
+
+def sides(limits: JointLimits, dt, dtype) -> tuple[Side, Side]:
+    """Upper and mirrored-lower views of the limits, with their brake floors.
+
+    Each side's brake floor starts from its velocity-based value; where the
+    rebound after braking at a position limit plus the opposite side's stop
+    would not fit inside the position span (long steps, short spans), both
+    floors are scaled down by a common factor, found by bisection, until it
+    does: the opposite certificate then accepts the braking side's tail.
+    """
+    f = {k: jnp.asarray(v, dtype) for k, v in vars(limits).items()}
+    f = _tightened(f, LIMIT_MARGIN[np.dtype(dtype)])
+    dt = jnp.asarray(dt, dtype)
+    j_dn, j_up = -f["jerk_min"] * dt, f["jerk_max"] * dt
+    b_up = _brake_floor(f["vel_min"], j_up, dt, f["acc_min"])
+    b_lo = _brake_floor(-f["vel_max"], j_dn, dt, -f["acc_max"])
+    span = f["pos_max"] - f["pos_min"]
+
+    def fits(scale):
+        e_up = _rebound_excursion(scale * b_up, scale * b_lo, j_up, dt)
+        e_lo = _rebound_excursion(scale * b_lo, scale * b_up, j_dn, dt)
+        return jnp.maximum(e_up, e_lo) <= span  # always true for continuous joints
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        ok = fits(mid)
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    one = jnp.ones_like(b_up * span)
+    scale = jnp.where(fits(one), one, jax.lax.fori_loop(
+        0, BRAKE_SCALE_ITERATIONS, bisect, (jnp.zeros_like(one), one))[0])
+    upper = _make_side(f["pos_max"], f["pos_min"], f["vel_max"], f["vel_min"],
+                       f["acc_min"], f["acc_max"], j_dn, j_up, scale * b_up, scale * b_lo)
+    lower = _make_side(-f["pos_min"], -f["pos_max"], -f["vel_min"], -f["vel_max"],
+                       -f["acc_max"], -f["acc_min"], j_up, j_dn, scale * b_lo, scale * b_up)
+    return upper, lower
+
+
+def _rebound_velocity(side: Side, dt, pos):
+    """Lowest velocity a rebound starting at or above ``pos`` may reach.
+
+    ``v_opp``, or less negative where the opposite side's certificate could not
+    stop such a rebound before the opposite position limit: the speed ``v``
+    whose travel, at most ``v dt`` per step over the careful return (at most
+    ``ceil(-a_min / j_up)`` steps, plus the rest of an interval) and the
+    opposite ramp to its floor, plus its hold ``v^2 / (2 b_opp)``, fits in
+    the distance left to that limit.
+    """
+    room = jnp.maximum(pos - (side.p_lim - side.p_scale), 0.0)
+    steps = 2.0 + jnp.ceil(side.brake_opp / side.j_up) + jnp.ceil(-side.a_min / side.j_up)
+    lin = dt * steps
+    speed = 2.0 * room / (lin + jnp.sqrt(lin * lin + 2.0 * room / side.brake_opp))
+    return jnp.where(side.p_finite, jnp.maximum(side.v_opp, -speed), side.v_opp)
+
+
+def _rebound_floor(side: Side, dt, vel, acc, v_floor):
+    """Lowest next setpoint (<= 0) after ``acc`` at velocity ``vel`` whose
+    careful return to acceleration 0 keeps ``vel >= v_floor`` (0 if none)."""
+    margin = jnp.maximum((vel + dt * acc / 2.0 - v_floor) / dt, 0.0)
+    steps = jnp.maximum(jnp.ceil(gen.rebound_floor_steps_real(margin, side.j_up)), 1.0)
+    return -gen.rebound_floor(margin, side.j_up, steps)
+
+
+def _crossing_setpoint(side: Side, ramp, floor):
+    """Setpoint ending the interval where the acceleration crosses zero: the
+    fastest ramp ``ramp``, but within ``[a_min, 0]`` and not below ``floor``."""
+    return jnp.minimum(jnp.maximum(jnp.maximum(ramp, side.a_min), floor), 0.0)
+
+
+def _brake_step(side: Side, acc):
+    """The position certificate's next setpoint after ``acc``: toward ``-b``
+    at the fastest jerk (down from above, up from below), then hold it."""
+    b = side.brake
+    return jnp.where(acc >= -b, jnp.maximum(acc - side.j_dn, -b),
+                     jnp.minimum(-b, acc + side.j_up))
+
+
+def _velocity_certificate_peak(side: Side, dt, pos1, vel1, x):
+    """Peak velocity after setpoint ``x`` under the velocity certificate."""
+    xp = jnp.where(x > 0, x, side.j_dn)  # positive placeholder where x <= 0
+    m = jnp.maximum(jnp.ceil(xp / side.j_dn), 1.0)
+    a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
+    v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
+    floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, pos1))
+    cross = _crossing_setpoint(side, a_m - side.j_dn, floor)
+    cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
+    peak = gen.interval_velocity_extremum(v_m, a_m, cross, dt)
+    return jnp.where(x > 0, peak, vel1)
+
+
+def _position_certificate_peak(side: Side, dt, pos1, vel1, x):
+    """Peak position after setpoint ``x`` under the position certificate."""
+    b = side.brake
+    jerk = side.j_dn / dt
+    n_ramp = jnp.maximum(jnp.floor((x + b) / side.j_dn), 0.0)
+    t_ramp = n_ramp * dt
+    # Stage 1: straight ramp from x at -jerk for n_ramp intervals.
+    disc = x * x + 2.0 * jerk * vel1
+    sq = safe_sqrt(disc)
+    denom = jnp.where(sq - x > 0, sq - x, 1.0)
+    t_root = jnp.where(x >= 0, (x + sq) / jerk, 2.0 * vel1 / denom)
+    t_root = jnp.clip(jnp.where(disc >= 0, t_root, 0.0), 0.0, t_ramp)
+    p_stage1 = gen.ramp_state(pos1, vel1, x, -jerk, t_root)[0]
+    p_r, v_r, _ = gen.ramp_state(pos1, vel1, x, -jerk, t_ramp)
+    a_r = x - n_ramp * side.j_dn
+    # Stage 2: the partial interval onto the floor (or up to it, if x < -b).
+    y = _brake_step(side, a_r)  # -b onto the floor (or up toward it, if x < -b)
+    p_stage2 = interval_extrema(p_r, v_r, a_r, y, dt).pos_max
+    # Stage 3: hold the floor until the velocity crosses zero.
+    p_h, v_h = step(p_r, v_r, a_r, y, dt)
+    p_stage3 = jnp.where(v_h > 0, gen.hold_peak(p_h, v_h, y), p_h)
+    peak = jnp.maximum(jnp.maximum(p_stage1, p_stage2), p_stage3)
+    # From below the floor (x < -b) the velocity may cross zero while the
+    # acceleration still ramps up to -b; the rebound from there is not the one
+    # the floor was sized for: check that its careful return keeps what the
+    # floor guarantees, vel >= v_opp (not a certificate otherwise).
+    floor = _rebound_floor(side, dt, v_r, a_r, side.v_opp)
+    designed = (x >= -b) | (v_h >= 0) | (y >= floor)
+    return jnp.where(designed, peak, jnp.inf)
+
+
+def _return_setpoint(side: Side, dt, pos, vel, acc):
+    """The return certificate's next setpoint after ``acc``: down at the fastest
+    jerk, not below the rebound floor nor below ``-j_up`` (so that one step
+    returns it to 0), and not above 0."""
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
+    c = jnp.maximum(jnp.maximum(acc - side.j_dn, side.a_min), jnp.maximum(floor, -side.j_up))
+    return jnp.minimum(c, 0.0)
+
+
+def _stop_drift(side: Side, dt, vel):
+    """Upper bound (rad) on how far the position certificate, started at
+    acceleration 0 with velocity ``vel >= 0`` (rad/s), still travels.
+
+    Its setpoints ramp to ``-b`` at the fastest jerk and hold it; linearly
+    interpolated, the acceleration is never above the continuous fastest ramp
+    delayed by one step, which takes ``t_r = b dt / j_dn`` to reach ``-b``.
+    So the velocity, never above ``vel`` meanwhile, reaches 0 within
+    ``dt + t_r + vel / b``: travel at most ``vel (dt + t_r) + vel^2 / b``.
+    Loose, but only used where the velocity after the return is barely
+    positive; elsewhere the position certificate itself is tighter.
+    """
+    b = side.brake
+    t = dt + b * dt / side.j_dn
+    drift = vel * t + vel * vel / jnp.where(b > 0, b, 1.0)
+    return jnp.where(vel > 0, jnp.where(b > 0, drift, jnp.inf), 0.0)
+
+
+def _return_certificate_peak(side: Side, dt, pos1, vel1, x):
+    """Peak position after setpoint ``x`` under the return certificate: one
+    step to :func:`_return_setpoint` ``c``, one step back to 0, then, if the
+    velocity is still above 0, the position certificate (its travel bounded
+    by :func:`_stop_drift`). A certificate where the first move is
+    jerk-feasible; elsewhere ``+inf``. Unlike the brake floor ``b``, a bound
+    for the worst state, ``c`` is chosen for this state, so it brakes harder
+    where the rebound allows.
+
+    The peak is continuous where the velocity after the return crosses 0: an
+    accepted setpoint sitting there (the solver finds such edges) stays
+    accepted when the next step re-evaluates it from a rounded state. Counted
+    only for a velocity ending ``<= 0`` instead, the float32 campaign saw the
+    family drop out one step later, the tail fall back to the gentler brake
+    floor, and a limit broken by 7.6e-6 of its span.
+    """
+    c = _return_setpoint(side, dt, pos1, vel1, x)
+    p_c, v_c = step(pos1, vel1, x, c, dt)
+    zero = jnp.zeros_like(c)
+    p_end, v_end = step(p_c, v_c, c, zero, dt)
+    peak = jnp.maximum(interval_extrema(pos1, vel1, x, c, dt).pos_max,
+                       interval_extrema(p_c, v_c, c, zero, dt).pos_max)
+    peak = jnp.maximum(peak, p_end + _stop_drift(side, dt, jnp.maximum(v_end, 0.0)))
+    return jnp.where(c >= x - side.j_dn, peak, jnp.inf)
+
+
+def certificate_tail(side: Side, dt, pos, vel, acc):
+    """The next setpoint both certificates continue with from state ``(vel, acc)``.
+
+    Position certificate: ramp down to the brake floor and hold it. Velocity
+    certificate: ramp down; on crossing zero go no lower than the rebound
+    floor; once negative, return carefully to 0. The smaller of the two keeps
+    both (each residual grows with the setpoint).
+    """
+    pos_next = _brake_step(side, acc)
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
+    ramp = acc - side.j_dn
+    crossing = _crossing_setpoint(side, ramp, floor)
+    vel_next = jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
+                         jnp.minimum(acc + side.j_up, 0.0))
+    # Where the velocity certificate's continuation also keeps the position
+    # (and peaks lower than the brake certificate), it is the position
+    # certificate too.
+    returns = (_return_certificate_peak(side, dt, pos, vel, acc)
+               < _position_certificate_peak(side, dt, pos, vel, acc))
+    pos_next = jnp.where(returns, _return_setpoint(side, dt, pos, vel, acc), pos_next)
+    return jnp.minimum(pos_next, vel_next)
+
+
+def residual_parts(side: Side, dt, pos, vel, acc, x):
+    """The three parts of :func:`residual` (each a fraction of its span).
+
+    ``(velocity, interval position, certificate position)``: the peak
+    velocity over the interval and the velocity certificate, the interval's
+    peak position, and the position certificates' (the lower of the two),
+    each minus its limit over the span; -1 for the position parts of a
+    continuous joint. Each part is smooth where its certificate's step counts
+    do not change; their maximum, the residual, has a kink wherever the
+    largest part changes (:func:`jaxsafe.search._illinois_on_parts` says why that matters).
+    """
+    ext = interval_extrema(pos, vel, acc, x, dt)
+    pos1, vel1 = step(pos, vel, acc, x, dt)
+    v_peak = jnp.maximum(ext.vel_max, _velocity_certificate_peak(side, dt, pos1, vel1, x))
+    p_cert = jnp.minimum(_position_certificate_peak(side, dt, pos1, vel1, x),
+                         _return_certificate_peak(side, dt, pos1, vel1, x))
+
+    def of_pos(peak):
+        return jnp.where(side.p_finite, (peak - side.p_lim) / side.p_scale, -1.0)
+
+    return (v_peak - side.v_lim) / side.v_scale, of_pos(ext.pos_max), of_pos(p_cert)
+
+
+def residual(side: Side, dt, pos, vel, acc, x):
+    """Worst upper-limit violation of candidate ``x``, as a fraction of the span.
+
+    The maximum of :func:`residual_parts` (subtraction and division by a
+    positive span round monotonically, so it is the same number as the
+    violation of the larger peak)."""
+    return largest(residual_parts(side, dt, pos, vel, acc, x))
+
+
+def largest(parts):
+    """Maximum of the residual's parts."""
+    r_vel, p_ext, p_cert = parts
+    return jnp.maximum(r_vel, jnp.maximum(p_ext, p_cert))
+
+
+def first_largest(parts):
+    """Index (int32) of the first largest of the residual's parts."""
+    r_vel, p_ext, p_cert = parts
+    return jnp.where(p_cert > jnp.maximum(r_vel, p_ext), 2,
+                     jnp.where(p_ext > r_vel, 1, 0)).astype(jnp.int32)
+
+
+def bounds(side: Side, acc):
+    """Jerk- and acceleration-feasible setpoints ``[bottom, top]``."""
+    top = jnp.minimum(acc + side.j_up, side.a_max)
+    bottom = jnp.minimum(jnp.maximum(acc - side.j_dn, side.a_min), top)
+    return bottom, top
+
+
+def accepted_upper_bound(side: Side, dt, pos, vel, acc, tol):
+    """A closed-form upper bound on every accepted setpoint (narrows the bracket).
+
+    Velocity: for ``x > 0`` the certificate's peak is at least the unclamped
+    ``vel1 + dt x^2 / (2 j_dn)`` (floors only raise it). Position: for
+    ``x >= -b`` every later setpoint is ``>= -b``, so the peak is at least
+    ``pos1 + max(vel1, 0)^2 / (2 b)``, increasing in ``x``. Limits are widened
+    by ``tol`` of the span, the most an accepted point may use.
+    """
+    v_max = side.v_lim + tol * side.v_scale
+    c = vel + dt * acc / 2.0 - v_max  # vel1 = c + v_max + dt x / 2
+    # c + dt x / 2 + dt x^2 / (2 j_dn) <= 0: positive root where c <= 0, else x <= 0.
+    arg = jnp.maximum(0.25 - 2.0 * c / (dt * side.j_dn), 0.25)
+    x_vel = jnp.where(c <= 0, side.j_dn * (jnp.sqrt(arg) - 0.5), 0.0)
+    # Position: p1 = p0_ + k x, v1 = v0_ + h x.
+    p_max = side.p_lim + tol * side.p_scale
+    b = -side.a_min  # the return certificate may brake down to a_min
+    p0_, k = pos + vel * dt + dt * dt * acc / 3.0, dt * dt / 6.0
+    v0_, h = vel + dt * acc / 2.0, dt / 2.0
+    x_lin = (p_max - p0_) / k
+    qa, qb, qc = h * h / (2.0 * b), k + v0_ * h / b, p0_ + v0_ * v0_ / (2.0 * b) - p_max
+    disc = qb * qb - 4.0 * qa * qc
+    x_quad = (-qb + safe_sqrt(disc)) / (2.0 * qa)
+    x_pos = jnp.where(v0_ + h * x_lin <= 0, x_lin, x_quad)
+    x_pos = jnp.where(side.p_finite, jnp.maximum(x_pos, -b), jnp.inf)
+    return jnp.minimum(x_vel, x_pos)
+
+
+def clipped_tail(side: Side, dt, pos, vel, acc):
+    """:func:`certificate_tail` inside the jerk/acceleration bounds."""
+    bottom, top = bounds(side, acc)
+    return jnp.clip(certificate_tail(side, dt, pos, vel, acc), bottom, top)

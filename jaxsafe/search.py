@@ -1,0 +1,516 @@
+"""The root finder behind each end of the safe range, and how it runs.
+
+The residual (:func:`jaxsafe.certificates.residual`) rises with ``x`` on almost
+every state; the largest accepted
+``x`` inside the jerk and acceleration bounds is found by a bracketing root
+finder (:func:`_illinois_on_parts`) that only ever returns an accepted point,
+so the guarantee does not depend on convergence (convergence only affects how
+tight the range is). Where the residual is not monotone (a step count of a
+certificate changes and its peak drops), the root found can lie above a
+rejected sliver: on 1 of 280 000 iiwa ends of random 1 Hz rollouts (none of
+280 000 at 2.5, 4, 10 and 20 Hz; a scratch scan of each range on 600
+setpoints), a sliver 1e-4 rad/s^2 wide, 1.6e-3 below the exact range's end,
+so safe (the exact set of safe setpoints is an interval: every limit at
+every instant is a linear constraint on the setpoints), and its setpoints
+lead to states with status OK (``tests/test_safety.py`` pins that state).
+The search before session 24 returned the lower root there. Gradients use the
+implicit function theorem at the root (:func:`jax.custom_jvp`).
+
+:class:`Solver` says how it runs (iterations, unrolling, kernel, compaction):
+speed and compile time, never safety. :func:`upper_end` is the upper end of
+one side (:class:`jaxsafe.certificates.Side`) with its derivative.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsafe.blockwise import blockwise
+from jaxsafe.certificates import (
+    Side,
+    accepted_upper_bound,
+    bounds,
+    clipped_tail,
+    first_largest,
+    largest,
+    residual,
+    residual_parts,
+)
+from jaxsafe.tolerances import FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
+
+__all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "check_solver", "solver_of",
+           "search_bounds", "solve", "upper_end"]
+
+
+class Solver(NamedTuple):
+    """How the range's root finder runs: speed and compile time, never safety.
+
+    Every setting returns only accepted setpoints (the solve keeps an accepted
+    end of its bracket); ``iterations`` also sets how close an end comes to
+    its root, so how tight the range is and whether the implicit-function
+    gradient is the derivative of the returned point. Passed as
+    ``solver=`` to :func:`jaxsafe.safe_acceleration_range_with_status` and the
+    functions built on it. A hashable value, so a static argument of
+    ``jax.jit``: another setting is another program, never a stale trace.
+
+    Fields (the measurements behind each default are in the comments below):
+      iterations: root-finder iterations (Illinois steps), an int >= 0.
+      unroll: the iterations unrolled (``True``), as a loop (``False``) or a
+        loop of ``k`` iterations per trip (an int ``k >= 2``); XLA only.
+      kernel: where each side's solve runs: ``"xla"`` (XLA's fusion of the
+        elementwise program), ``"pallas"`` (one Pallas kernel per block of
+        joints, :mod:`jaxsafe.blockwise`), ``"interpret"`` (that kernel in
+        Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
+        lowered for a CUDA GPU, ``"xla"`` elsewhere).
+      compact: under ``jax.vmap``, the XLA program flattens the batch into one
+        solve and runs the root finder only where the closed-form cap or the
+        start does not give the end (:func:`_vmappable_solver`).
+      chunk: elements per compacted chunk, an int >= 1.
+    """
+
+    # Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
+    # the residual's part that is largest at the rejected end) inside [start,
+    # closed-form cap]. Enough that every end the solve calls a root is one, and
+    # the implicit-function gradient of _upper_end_jvp is the derivative of the
+    # returned point: benchmarks/solver_convergence.py (53 760 ends per
+    # frequency, against 40 iterations of the same search) finds, at 14, no end
+    # short of the root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and
+    # 240 Hz (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more
+    # than 1e-12 and 1 by more than 1e-9. The search before session 24
+    # alternated a bisection with an Illinois step on the whole residual: it
+    # needed 24 iterations, and still left 3 / 20 ends at 1 / 2.5 Hz more than
+    # 1e-12 short (results/solver_convergence_cpu.md at 430b3c4). Throughput
+    # (benchmarks/solver_variants.py, 4096 x 7 at 4 Hz, 2-core CPU, session 24,
+    # two rounds alternating with the search of then; results/
+    # solver_variants_cpu_s24.md and _s24_before.md): 14 of these iterations ran
+    # 1.03x to 1.28x (float32) and 1.17x to 1.31x (float64) as fast as its 24,
+    # and compiled in 17 to 18 s against 28 to 29 s.
+    iterations: int = 14
+
+    # The iterations are unrolled, so that XLA can fuse each side's whole solve
+    # (closed-form cap, residuals, bracketing) into one elementwise kernel with no
+    # intermediate arrays. As a loop (lax.fori_loop) the 24 iterations ran at
+    # 0.18x the unrolled 12's float32 throughput; unrolled, at 0.70x, compiling
+    # in 31 s against 17 s (benchmarks/solver_variants.py, session 20, 2-core
+    # Intel Xeon, 4096 x 7 at 4 Hz; results/solver_variants_cpu.md). Partly
+    # unrolled loops (2, 3 or 6 iteration pairs per trip) are no better than the
+    # rolled one: 0.22 to 0.31x in float32, though they compile in 10 to 21 s
+    # against 22 s (session 21, results/solver_variants_cpu_partial.md). The
+    # price of full unrolling is compile time inside a lax.scan: a process that
+    # rolls out the states and compiles the range took 115 s unrolled against
+    # 37 s rolled; the test suite compiles the solve inside many such scans.
+    # Fusion needs one more thing: the ends and flags of both sides leave as one
+    # stacked array behind an optimization barrier (see
+    # :func:`jaxsafe.safe_acceleration_range_with_status`). With several separate outputs
+    # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
+    # for each output, 3x the work (benchmarks/throughput.py measures the result).
+    # The rolled loop solves both sides in one solve
+    # (:func:`jaxsafe.ranges._both_ends_in_one_solve`).
+    unroll: bool | int = True
+
+    # Where each side's solve runs: "xla" (the elementwise program above, fused by
+    # XLA), "pallas" (the same program as one Pallas kernel per block of joints,
+    # :mod:`jaxsafe.blockwise`), "interpret" (that kernel in Pallas' interpreter,
+    # for tests on any backend), or "auto": "pallas" when lowered for a CUDA GPU,
+    # "xla" elsewhere. On an H200 XLA:GPU's fusion of the solve ran 22x slower
+    # than the kernel (benchmarks/kernels.py; its program is 5.5x larger, which
+    # points at intermediates recomputed across fusions); the kernel keeps them
+    # in registers. "auto" in a process without a CUDA backend traces the "xla"
+    # program alone (:func:`_has_cuda`): to lower for a CUDA GPU from such a
+    # process (ahead of time), set "pallas".
+    kernel: str = "auto"
+
+    # Vmapped calls (environments stepped by jax.vmap, 7 joints per copy): the XLA
+    # program flattens the batch into the elements of one solve and compacts it
+    # (:func:`_vmappable_solver`). A first pass decides every side whose end the
+    # closed-form cap or the start gives; only the rest (the start accepted, the
+    # cap rejected) run the root finder, gathered into chunks of ``chunk``
+    # elements (:func:`_compacted`, a loop over the chunks they fill). On
+    # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
+    # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
+    # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
+    # Xeon, session 25, benchmarks/env_throughput.py against its --plain peer,
+    # results/env_throughput_cpu_vmap_s25*.md): 1.38e5 against 2.17e4 decision
+    # steps/s at 20 Hz, compiled in 33 against 62 s; scratch runs on a shared
+    # machine: 8.5e4 against 2.8e4 at 4 Hz, 2.2e5 against 2.6e4 at 240 Hz.
+    # Unbatched calls keep the plain program: the chunks run on one core, and on
+    # 4096 x 7 float32 states the compacted solve took 18.3 against 26.6 ms at
+    # 20 Hz but 41.8 against 26.2 ms at 4 Hz, and compiled slower (20 to 26
+    # against 13 to 16 s), which a test suite pays in every program.
+    compact: bool = True
+    chunk: int = 1024  # elements per chunk: each chunk is one fused kernel
+
+
+KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
+DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
+
+
+def check_solver(solver) -> Solver:
+    """``solver`` validated eagerly (``ValueError`` naming the field)."""
+    if not isinstance(solver, Solver):
+        raise ValueError(f"solver must be a jaxsafe.Solver, got {type(solver).__name__}")
+
+    def is_int(v):
+        return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+    if not (is_int(solver.iterations) and solver.iterations >= 0):
+        raise ValueError(f"solver.iterations must be an int >= 0, got {solver.iterations!r}")
+    if not (isinstance(solver.unroll, (bool, np.bool_))
+            or (is_int(solver.unroll) and solver.unroll >= 1)):
+        raise ValueError(f"solver.unroll must be a bool or an int >= 1, got {solver.unroll!r}")
+    if solver.kernel not in KERNELS:
+        raise ValueError(f"solver.kernel must be one of {KERNELS}, got {solver.kernel!r}")
+    if not isinstance(solver.compact, (bool, np.bool_)):
+        raise ValueError(f"solver.compact must be a bool, got {solver.compact!r}")
+    if not (is_int(solver.chunk) and solver.chunk >= 1):
+        raise ValueError(f"solver.chunk must be an int >= 1, got {solver.chunk!r}")
+    unroll = solver.unroll
+    if is_int(unroll):  # k iterations per trip; 1 per trip is the rolled loop
+        unroll = int(unroll) if unroll > 1 else False
+    else:
+        unroll = bool(unroll)
+    return Solver(int(solver.iterations), unroll, solver.kernel, bool(solver.compact),
+                  int(solver.chunk))
+
+
+def solver_of(solver, unroll) -> Solver:
+    """The public functions' ``solver=`` and ``unroll=`` as one validated
+    :class:`Solver` (``unroll``, where given, overrides ``solver.unroll``)."""
+    solver = DEFAULT_SOLVER if solver is None else solver
+    solver = check_solver(solver)
+    return solver if unroll is None else solver._replace(unroll=bool(unroll))
+
+
+def search_bounds(side: Side, dt, pos, vel, acc):
+    """``(bottom, top, cap)``: the jerk/acceleration bounds and, inside them,
+    the closed-form bound above which nothing is accepted (so the search
+    stays below it)."""
+    flag_tol = FEASIBILITY_TOL[np.dtype(pos.dtype)] + LIMIT_MARGIN[np.dtype(pos.dtype)]
+    bottom, top = bounds(side, acc)
+    cap = jnp.clip(accepted_upper_bound(side, dt, pos, vel, acc, flag_tol), bottom, top)
+    return bottom, top, cap
+
+
+def solve(side: Side, dt, pos, vel, acc, solver: Solver):
+    """Largest setpoint the search returns: ``(x, infeasible, case)``; case 0 a
+    root (or a cap) at the search target, 1 the top, 2 the bottom (flagged),
+    3 / 4 the certificate tail / the bottom, accepted but above the target.
+
+    Operands are 1-D arrays of one length (see :func:`jaxsafe.ranges._flat_operands`);
+    ``solver`` says how and where the solve runs (:class:`Solver`).
+    """
+    kernel = solver.kernel
+
+    def xla(*operands):
+        if solver.compact:
+            return _vmappable_solver(solver, False)(*operands)
+        return _solve_elementwise(*operands, solver=solver)
+
+    if kernel == "xla":
+        return xla(side, dt, pos, vel, acc)
+    if kernel in ("pallas", "interpret"):
+        return _solve_blockwise(solver, side, dt, pos, vel, acc)
+    if not _has_cuda():  # "auto" (validated by check_solver)
+        return xla(side, dt, pos, vel, acc)
+    on_gpu = solver._replace(kernel="pallas")
+    return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
+                                      cuda=lambda *a: _solve_blockwise(on_gpu, *a))
+
+
+def _has_cuda() -> bool:
+    """Whether this process has a CUDA backend, the only one "auto" runs the
+    kernel on. Without one, ``lax.platform_dependent`` would still trace the
+    kernel's branch, for a lowering the process never makes: it doubled the
+    range's trace time (3.3 s against 1.6 s at 32 x 7 float32, 2-core CPU,
+    session 23), paid again by every program that calls the range."""
+    for name in ("cuda", "gpu"):  # the backend's name, or its platform's
+        try:
+            if any(d.platform in ("cuda", "gpu") for d in jax.devices(name)):
+                return True
+        except RuntimeError:  # "Unknown backend": none installed or none found
+            pass
+    return False
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _solve_blockwise(solver: Solver, side: Side, dt, pos, vel, acc):
+    """:func:`_solve_elementwise` as one Pallas kernel (bool fields as 0 / 1);
+    in Pallas' interpreter where ``solver.kernel == "interpret"``. The loop
+    stays rolled in the kernel: Triton keeps a loop and its carry in
+    registers anyway."""
+    dtype = pos.dtype
+    rolled = solver._replace(unroll=False)
+
+    def fn(*ops):
+        fields, (dt_, pos_, vel_, acc_) = ops[:len(side)], ops[len(side):]
+        s = Side(*fields)
+        s = s._replace(p_finite=s.p_finite > 0.5)
+        x, _, case = _solve_elementwise(s, dt_, pos_, vel_, acc_, solver=rolled)
+        return x, case
+
+    fields = side._replace(p_finite=side.p_finite.astype(dtype))
+    x, case = blockwise(fn, (*fields, dt, pos, vel, acc), (dtype, jnp.int32),
+                        interpret=solver.kernel == "interpret")
+    return x, case == 2, case
+
+
+@_solve_blockwise.defjvp
+def _solve_blockwise_jvp(solver, primals, tangents):
+    # Derivatives of the solve (reached only at second order and beyond: the
+    # first-order tangent of an end comes from upper_end's rule) are those of
+    # the same program in XLA, so every Solver.kernel differentiates alike.
+    return _plain_jvp(solver, primals, tangents)
+
+
+def _plain_jvp(solver: Solver, primals, tangents):
+    """The derivative of :func:`_solve_elementwise`, the rule of every other
+    form of the solve (kernel, vmapped, compacted)."""
+    return jax.jvp(lambda *a: _solve_elementwise(*a, solver=solver), primals, tangents)
+
+
+def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: bool):
+    """Accepted end of ``[xl, xh]`` after ``iterations`` Illinois steps.
+
+    ``parts(x)`` returns the residual's parts minus the target; their maximum
+    ``g(x)`` is accepted where ``<= 0``. ``cl`` holds the parts at ``xl``,
+    ``gh = g(xh)``, ``part`` indexes the first largest part at ``xh``; the
+    invariant ``max(cl) <= 0 < gh`` is kept, so the returned ``xl`` is always
+    an accepted point or the given start. Each step is regula falsi on the
+    part that is largest at the rejected end ``xh``: through ``(xh, gh)`` and
+    that part's value at ``xl``. Near the root that part is the one crossing
+    zero, and it is smooth there, so the steps converge superlinearly even
+    where the maximum has a kink between the ends: a flat interval peak
+    dominating at ``xl`` and a steep certificate peak at ``xh``, where a
+    secant through the maximum itself crawls along the flat part.
+    Illinois: an end kept twice in a row has its values halved. A secant that
+    is not finite (an infinite certificate peak at ``xh``) falls back to the
+    midpoint.
+    """
+
+    def body(_, carry):
+        xl, cl, xh, gh, part, last = carry  # invariant: max(cl) <= 0 < gh
+        low = jnp.where(part == 0, cl[0], jnp.where(part == 1, cl[1], cl[2]))
+        secant = xh - gh * (xh - xl) / (gh - low)
+        x = jnp.clip(jnp.where(jnp.isfinite(secant), secant, 0.5 * (xl + xh)), xl, xh)
+        cx = parts(x)
+        gx = largest(cx)
+        ok = gx <= 0
+        halve_l = ~ok & (last == -1)  # xl kept twice
+        cl = tuple(jnp.where(ok, c, jnp.where(halve_l, v / 2.0, v)) for c, v in zip(cx, cl))
+        gh = jnp.where(ok, jnp.where(last == 1, gh / 2.0, gh), gx)
+        return (jnp.where(ok, x, xl), cl, jnp.where(ok, xh, x), gh,
+                jnp.where(ok, part, first_largest(cx)), jnp.where(ok, 1, -1).astype(jnp.int32))
+
+    carry = (xl, tuple(cl), xh, gh, part, jnp.zeros(jnp.shape(xl), jnp.int32))
+    return jax.lax.fori_loop(0, iterations, body, carry, unroll=unroll)[0]
+
+
+def _roots(bracket, solver: Solver):
+    """The root finder on ``bracket`` (operands of one length, see below)."""
+    side, dt, pos, vel, acc, target, xl, cl, xh, gh, part = bracket
+
+    def g_parts(x):  # returned by the search where their maximum is <= 0
+        return tuple(p - target for p in residual_parts(side, dt, pos, vel, acc, x))
+
+    return _illinois_on_parts(g_parts, xl, cl, xh, gh, part, solver.iterations, solver.unroll)
+
+
+def _one_kernel(x):
+    """``x``, computed by XLA:CPU as one loop kernel.
+
+    A concatenation at the root does it: ``x`` stacked twice behind a
+    barrier, one row kept (the same kernel either way; a concatenation with
+    one padding element did it too). With ``x`` itself at the root, XLA split the
+    solve into many kernels that recompute what they share: 9x the time
+    (93 against 10.6 ms for 28 672 float32 elements at 20 Hz, 2-core Intel
+    Xeon, session 25).
+    """
+    return jax.lax.optimization_barrier(jnp.stack([x, x]))[0]
+
+
+def _compacted(mask, operands, fn, default, chunk: int):
+    """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
+
+    ``fn`` is elementwise over 1-D operands of one length and returns one
+    array. The masked elements are gathered to the front and ``fn`` runs on
+    chunks of ``chunk`` of them, in a loop whose trip count is the number of
+    chunks they fill; the results are gathered back.
+    """
+    n = mask.shape[0]
+    chunk = min(chunk, n)
+    slots = -(-n // chunk) * chunk
+    rank = jnp.cumsum(mask.astype(jnp.int32)) - 1  # position among the masked
+    count = rank[-1] + 1
+    # order[k]: the element of rank k (a search, not a scatter: XLA:CPU runs a
+    # scatter as a loop over its elements); slots past the count hold n,
+    # clipped to the last element when gathered (computed, not used).
+    order = jnp.searchsorted(rank, jnp.arange(slots, dtype=jnp.int32), side="left",
+                             method="scan_unrolled").astype(jnp.int32)
+
+    def body(c, out):
+        sel = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
+        sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
+        return jax.lax.dynamic_update_slice(out, fn(*sub), (c * chunk,))
+
+    out = jax.lax.fori_loop(0, (count + chunk - 1) // chunk, body,
+                            jnp.zeros(slots, default.dtype))
+    return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
+
+
+@functools.cache  # one per (solver, compact): a custom_vmap made once is traced once
+def _vmappable_solver(solver: Solver, compact: bool):
+    """:func:`_solve_elementwise` as a function of ``(side, dt, pos, vel, acc)``
+    whose vmap flattens the batch into its elements (the solve is
+    elementwise) and compacts (:func:`_compacted`): an environment stepped
+    by ``jax.vmap`` then computes its 7 joints' ranges in one compacted solve
+    over all copies. Unbatched, it is the plain program (``compact=False``)
+    or the compacted one (``compact=True``, what the vmap rule calls). Its
+    derivative is that of the plain program (reached only at second order:
+    the first-order tangent of an end comes from :func:`upper_end`'s rule).
+    """
+
+    @jax.custom_jvp
+    @jax.custom_batching.custom_vmap
+    def solve(*operands):
+        if not compact:
+            return _solve_elementwise(*operands, solver=solver)
+        x, infeasible, case, searched = _solve_elementwise(*operands, solver=solver,
+                                                            iterate=False)
+        # One float per element, in one kernel: NaN where the search must run,
+        # +inf where the side is flagged (its end is the bottom). As two
+        # outputs, XLA:CPU computed the residuals they share once for each;
+        # packed as a complex number, it emitted scalar code (27 against
+        # 3 ms per side, 28 672 float32 elements).
+        m = _one_kernel(jnp.where(searched, jnp.nan, jnp.where(infeasible, jnp.inf, x)))
+        run, infeasible = jnp.isnan(m), m == jnp.inf
+        side, acc = operands[0], operands[4]
+        decided = jnp.where(infeasible, bounds(side, acc)[0], m)
+        x = _compacted(run, operands,
+                       lambda *o: _one_kernel(_solve_elementwise(*o, solver=solver)[0]), decided,
+                       solver.chunk)
+        # case is computed only where it is used (the derivative rule of
+        # upper_end), by the program before the barrier.
+        return x, infeasible, jnp.where(run, 0, case)
+
+    @solve.def_vmap
+    def _batched(axis_size, in_batched, *args):
+        def flat(v, batched):
+            return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
+
+        outs = _vmappable_solver(solver, True)(*jax.tree_util.tree_map(flat, args,
+                                                                        tuple(in_batched)))
+        return tuple(o.reshape(axis_size, -1) for o in outs), (True, True, True)
+
+    solve.defjvp(functools.partial(_plain_jvp, solver))
+    return solve
+
+
+def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: bool = True):
+    """:func:`solve` as elementwise JAX: ``solver.iterations`` root-finder
+    iterations, ``solver.unroll`` how the loop runs.
+
+    ``iterate=False`` skips the root finder and returns ``(x, infeasible,
+    case, searched)``: ``x`` is right wherever ``searched`` is False, and
+    only there (:func:`_vmappable_solver`)."""
+    tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
+    flag_tol = tol + LIMIT_MARGIN[np.dtype(pos.dtype)]  # the level never exceeds it
+    bottom, top, cap = search_bounds(side, dt, pos, vel, acc)
+
+    def parts(x):
+        return residual_parts(side, dt, pos, vel, acc, x)
+
+    # Accepted: residual <= max(tol / 2, residual of the certificate's own next
+    # setpoint); flagged: the bottom's residual > flag_tol. A setpoint accepted at
+    # the previous step promised this certificate tail; re-evaluated here from
+    # the rounded state it may exceed tol / 2 by rounding, and rejecting it
+    # could leave no setpoint that both sides accept. This part of the level
+    # never exceeds tol, and grows only by that rounding, never by a choice of
+    # setpoint.
+    p_bot = parts(bottom)
+    r_bot = largest(p_bot)
+    tail = clipped_tail(side, dt, pos, vel, acc)
+    p_tail = parts(tail)
+    r_tail = largest(p_tail)
+    # A state already past tol / 2 (inside the float32 margin band, e.g. at
+    # rest between the tightened and the true limit, or rounded into it) but
+    # not flagged: accept what is no worse than the certificate tail or the
+    # strongest correction, whichever is higher; they tie (up to rounding) for
+    # a state at rest. Clipped at tol instead, nothing was accepted, the range
+    # came out empty and collapsed to a midpoint that could be a hard
+    # acceleration (the 1e9-step float32 campaign found it; replays in
+    # tests/test_safety.py). The level still grows only by rounding.
+    level = jnp.clip(jnp.maximum(r_tail, r_bot), 0.5 * tol, flag_tol)
+
+    # The search aims SEARCH_MARGIN below the level (see there): every end
+    # it returns itself (top, cap or root) has a residual <= target.
+    target = level - SEARCH_MARGIN * tol
+
+    p_cap = parts(cap)
+    r_cap = largest(p_cap)
+    g_cap = r_cap - target
+
+    # The bracket starts at the certificate tail where it is accepted (as it
+    # is by construction): the accepted setpoints can be a sliver far from the
+    # bottom (float32 campaign: 0.006 wide, 25 from the bottom), which 12
+    # iterations from the bottom missed, leaving the range empty.
+    from_tail = (r_tail <= level) & (tail > bottom) & (tail < cap)
+    x0 = jnp.where(from_tail, tail, bottom)
+    g0 = jnp.where(from_tail, r_tail, r_bot) - target
+    # Where the ends decide (cap below the target, or the start not), the
+    # iterations run on a dummy bracket; they can only move xl to points below it.
+    bracketed = (g0 <= 0) & (g_cap > 0)
+    cl0 = tuple(jnp.where(bracketed, jnp.where(from_tail, t, b) - target, -1.0)
+                for t, b in zip(p_tail, p_bot))
+    gh0 = jnp.where(bracketed, g_cap, 1.0)
+    part0 = first_largest(tuple(c - target for c in p_cap))
+    # Case 1: the jerk/acceleration top itself is below the target; a cap
+    # below the top that is, is a root of the residual (case 0, implicit
+    # gradient). Flag only beyond tol past the untightened limits
+    # (LIMIT_MARGIN), and only where nothing was accepted: a cap below the
+    # lowest target is kept whatever the bottom's residual. (The residual
+    # rises with x, so that is the same rule wherever it is monotone; the C
+    # path relies on it to return a clearly safe top before evaluating the
+    # bottom.) Where the start is accepted (its residual <= level, as the
+    # bottom's always is unless flagged) but above the target, the start
+    # itself is the end: case 3 (the tail) or 4 (the bottom), which only
+    # states inside the float32 margin band reach.
+    infeasible = (r_bot > flag_tol) & (r_cap > (0.5 - SEARCH_MARGIN) * tol)
+    cap_ok = g_cap <= 0
+    case = jnp.where(cap_ok, jnp.where(cap >= top, 1, 0),
+                     jnp.where(g0 <= 0, 0, jnp.where(from_tail, 3, 4)))
+    case = jnp.where(infeasible, 2, case).astype(jnp.int32)
+    decided = jnp.where(case == 1, top, jnp.where(cap_ok, cap, x0))
+    decided = jnp.where(case == 2, bottom, decided)
+    searched = bracketed & ~infeasible  # the only elements whose end is a root
+    if not iterate:
+        return decided, infeasible, case, searched
+    xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)
+    x = jnp.where(searched, xl, decided)
+    return x, infeasible, case
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def upper_end(solver: Solver, side: Side, dt, pos, vel, acc):
+    x, infeasible, _ = solve(side, dt, pos, vel, acc, solver)
+    return x, infeasible.astype(x.dtype)
+
+
+@upper_end.defjvp
+def _upper_end_jvp(solver, primals, tangents):
+    side, dt, pos, vel, acc = primals
+    x, infeasible, case = solve(side, dt, pos, vel, acc, solver)
+    _, (t_bot, t_top) = jax.jvp(lambda s, a: bounds(s, a), (side, acc), (tangents[0], tangents[4]))
+    _, t_tail = jax.jvp(clipped_tail, primals, tangents)
+    # Implicit function theorem at the root: dg = g_x dx + g_args d(args) = 0.
+    _, g_args = jax.jvp(lambda *args: residual(*args, x), primals, tangents)
+    _, g_x = jax.jvp(lambda y: residual(side, dt, pos, vel, acc, y), (x,), (jnp.ones_like(x),))
+    slope_ok = g_x > 0
+    t_root = jnp.where(slope_ok, -g_args / jnp.where(slope_ok, g_x, 1.0), 0.0)
+    t_x = jnp.where(case == 1, t_top, jnp.where(case == 3, t_tail, t_root))
+    t_x = jnp.where((case == 2) | (case == 4), t_bot, t_x)
+    return (x, infeasible.astype(x.dtype)), (t_x, jnp.zeros_like(x))

@@ -1,0 +1,58 @@
+"""The named tolerances of the safe range, per float dtype.
+
+Each is a fraction of a limit's span (``vel_max - vel_min``, ``pos_max -
+pos_min``): the level at which the root finder accepts a setpoint and flags a
+state (:data:`FEASIBILITY_TOL`), how far float32 moves the limits inward
+(:data:`LIMIT_MARGIN`), and how far below the level the search aims
+(:data:`SEARCH_MARGIN`). The comments give each value's reason.
+"""
+
+import numpy as np
+
+__all__ = ["FEASIBILITY_TOL", "LIMIT_MARGIN", "SEARCH_MARGIN"]
+
+# The root finder accepts a candidate only when its worst residual (a violation
+# as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
+# <= tol / 2. A state is flagged unrecoverable only when even the strongest
+# correction has a residual above this tolerance: re-evaluating the same
+# accepted continuation one step later rounds differently (a few dozen
+# operations), and a state exactly on a limit (at rest at pos_max) must not be
+# flagged. The tolerance bounds the violation a flagged-free run can reach; it is far below
+# the guarantee checked by the tests (1e-9 of the span in float64, 1e-4 in
+# float32).
+FEASIBILITY_TOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
+                   np.dtype(np.float64): 64 * float(np.finfo(np.float64).eps)}
+
+
+# The float32 policy. In float32 an accepted setpoint may still break a limit
+# by up to FEASIBILITY_TOL of its span (the certificate residual is evaluated
+# in float32), and the state it starts from is one rounding off the exact
+# integration of the setpoints (given :func:`jaxsafe.kinematics.step_compensated`,
+# which :func:`jaxsafe.rollout` uses). So in float32 the position and velocity
+# limits are tightened by LIMIT_MARGIN of their span before anything else, and
+# the jerk bounds by the same fraction (the setpoint ``acc + jerk dt`` rounds up
+# by at most an ulp): twice the tolerance covers the tolerance plus 64 ulps of
+# state rounding, so what float32 rounding leaves stays inside the true limits.
+# Its cost in range width is measured by ``benchmarks/float32_policy.py``. A
+# state is flagged unrecoverable only beyond tol past the *untightened* limits,
+# so a joint at rest exactly on its limit is not flagged. float64's own
+# rounding (1e-14 of the span) needs no margin.
+LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
+                np.dtype(np.float64): 0.0}
+
+# The search aims below the acceptance level, by this fraction of
+# FEASIBILITY_TOL: an end it returns (top, cap or root) has a residual of at
+# most level - SEARCH_MARGIN * tol, tol / 4 at the lowest level, not the
+# level itself. One step later that end's certificate tail is re-evaluated
+# from the rounded state (the residual's own rounding is a few ulps of the
+# span, about 1e-15 in float64 against tol / 4 = 3.6e-15), so it stays below
+# the lowest level and the level does not creep up. Where the accepted start
+# (certificate tail or bottom) is itself above the target, as in the float32
+# margin band, the start is the end. Aimed at the level itself, the converged
+# search of session 19 (24 iterations) broke two things: constant-action
+# rollouts at 1 kHz reached flagged states, and a float32 joint at rest on
+# its true limit (2 tol past the tightened one, where the level is the
+# bottom's residual) took a sliver of positive setpoints whose residual
+# rounds to that level (upper end +2.6e-4 rad/s^2). Cost: tol / 4 of the span
+# in residual, far below any width the tests resolve.
+SEARCH_MARGIN = 0.25
