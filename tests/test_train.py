@@ -533,6 +533,9 @@ def test_config_validation_names_the_field():
             ({"init_noise_std": 0}, "preset.init_noise_std"),
             ({"policy_architecture": "transformer"}, "preset.policy_architecture"),
             ({"observation_std_min": 0.0}, "preset.observation_std_min"),
+            ({"prior_noise_std": 0.1}, "preset.prior_noise_std applies only"),
+            ({"policy_architecture": "prior_residual", "prior_noise_std": 0.001},
+             "preset.prior_noise_std must be > 0.001"),
             ({"policy_architecture": "per_joint", "action_distribution": "normal"},
              "preset.action_distribution 'tanh_normal'")):
         with pytest.raises(ValueError, match=field):
@@ -638,7 +641,7 @@ def test_per_joint_policy_acts_on_each_joint_from_its_own_entries():
 def test_prior_residual_policy_starts_as_the_prior_and_learns_adaptations():
     from envs.ball_on_plate import OBS_SIZE, BallOnPlate
     from train.networks import PRIOR_CLIP, make_ppo_networks, prior_kwargs
-    from train.presets import PRESETS, network_kwargs
+    from train.presets import PRESETS, TANH_MIN_STD, network_kwargs
 
     n = 7
     env = BallOnPlate()
@@ -657,11 +660,22 @@ def test_prior_residual_policy_starts_as_the_prior_and_learns_adaptations():
     moved = jax.tree_util.tree_map(lambda x: x + 0.1, params)
     assert np.abs(np.asarray(net.policy_network.apply(None, moved, obs))[:, :n]
                   - out[:, :n]).max() > 1e-3
+    # Untrained, brax's std (softplus(0) + 0.001) unless prior_noise_std sets it.
+    scale = lambda o: jax.nn.softplus(o[:, n:]) + TANH_MIN_STD  # noqa: E731
+    np.testing.assert_allclose(scale(out), np.log(2.0) + TANH_MIN_STD, rtol=1e-6)
+    quiet = make_ppo_networks(OBS_SIZE, n, **network_kwargs(preset.replace(prior_noise_std=0.05)),
+                              **prior_kwargs(preset.policy_architecture, env))
+    out_q = np.asarray(quiet.policy_network.apply(None, params, obs))
+    np.testing.assert_allclose(scale(out_q), 0.05, rtol=1e-5)
+    np.testing.assert_array_equal(out_q[:, :n], out[:, :n])  # the same locations
     # Eager checks: a prior needs this architecture, and this architecture a prior.
     with pytest.raises(ValueError, match="prior_residual"):
         prior_kwargs("prior_residual", object())
     with pytest.raises(ValueError, match="policy_prior"):
         make_ppo_networks(OBS_SIZE, n, **network_kwargs(preset))
+    with pytest.raises(ValueError, match="prior_noise_std"):
+        make_ppo_networks(OBS_SIZE, n, **network_kwargs(preset.replace(
+            policy_architecture="mlp", prior_noise_std=0.05)))
 
 
 def test_observation_std_floor_keeps_near_constant_entries_finite_and_small():

@@ -29,6 +29,7 @@ which this architecture can express with 7 times the data per weight.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -39,7 +40,7 @@ from brax.training import types
 from brax.training.agents.ppo import networks as ppo_networks
 from flax import linen
 
-from train.presets import POLICY_ARCHITECTURES
+from train.presets import POLICY_ARCHITECTURES, TANH_MIN_STD
 
 __all__ = ["make_ppo_networks", "per_joint_layout", "prior_kwargs", "floored_preprocessor",
            "PRIOR_CLIP"]
@@ -135,14 +136,18 @@ class _ResidualHead(linen.Module):
 
 
 def _prior_residual_policy(obs_size: types.ObservationSize, action_size: int, preprocess,
-                           hidden, activation, prior) -> brax_networks.FeedForwardNetwork:
+                           hidden, activation, prior,
+                           noise_std: float | None) -> brax_networks.FeedForwardNetwork:
     obs_size = _flat_size(obs_size)
     module = _ResidualHead(n_outputs=2 * action_size, hidden=tuple(hidden),
                            activation=activation)
+    # softplus(offset) + TANH_MIN_STD = noise_std where the head outputs 0.
+    offset = 0.0 if noise_std is None else math.log(math.expm1(noise_std - TANH_MIN_STD))
 
     def add_prior(obs, out):
         base = jnp.arctanh(jnp.clip(prior(obs), -PRIOR_CLIP, PRIOR_CLIP))
-        return jnp.concatenate([base + out[..., :action_size], out[..., action_size:]], -1)
+        return jnp.concatenate([base + out[..., :action_size],
+                                offset + out[..., action_size:]], -1)
 
     return _feed_forward(module, preprocess, obs_size, post=add_prior)
 
@@ -186,6 +191,7 @@ def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
                       = types.identity_observation_preprocessor,
                       *, policy_architecture: str = "mlp", policy_prior=None,
                       observation_std_min: float | None = None,
+                      prior_noise_std: float | None = None,
                       **kwargs: Any) -> ppo_networks.PPONetworks:
     """brax's ``make_ppo_networks`` (same arguments) with the policy ``policy_architecture``.
 
@@ -193,7 +199,9 @@ def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
     from the raw observation; required by (and only by) ``"prior_residual"``
     (:func:`prior_kwargs` gives it from the environment).
     ``observation_std_min``: :func:`floored_preprocessor`'s floor, for the
-    policy and the value network alike.
+    policy and the value network alike. ``prior_noise_std``: the
+    ``"prior_residual"`` policy's initial std before the squash (``None``:
+    brax's, 0.694); only that architecture takes it.
     """
     if observation_std_min is not None and not observation_std_min > 0:
         raise ValueError(f"observation_std_min must be > 0 or None, got {observation_std_min!r}")
@@ -204,6 +212,11 @@ def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
     if policy_architecture not in POLICY_ARCHITECTURES:
         raise ValueError(f"policy_architecture must be one of {POLICY_ARCHITECTURES}, "
                          f"got {policy_architecture!r}")
+    if prior_noise_std is not None and not (policy_architecture == "prior_residual"
+                                            and prior_noise_std > TANH_MIN_STD):
+        raise ValueError(f"prior_noise_std must be > {TANH_MIN_STD}, with policy_architecture "
+                         f"'prior_residual' only (got {prior_noise_std!r}, "
+                         f"{policy_architecture!r})")
     if (policy_prior is not None) != (policy_architecture == "prior_residual"):
         raise ValueError("policy_prior is needed by, and only by, policy_architecture "
                          f"'prior_residual' (got {policy_architecture!r})")
@@ -220,5 +233,5 @@ def make_ppo_networks(observation_size: types.ObservationSize, action_size: int,
     else:
         policy = _prior_residual_policy(observation_size, action_size,
                                         preprocess_observations_fn, hidden, activation,
-                                        policy_prior)
+                                        policy_prior, prior_noise_std)
     return nets.replace(policy_network=policy)

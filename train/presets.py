@@ -28,10 +28,15 @@ from typing import Any
 
 __all__ = ["Preset", "PRESETS", "get_preset", "ppo_kwargs", "network_kwargs",
            "num_timesteps", "ACTION_DISTRIBUTIONS", "LR_SCHEDULES", "POLICY_ARCHITECTURES",
-           "PER_JOINT_TASKS", "PRIOR_TASKS"]
+           "PER_JOINT_TASKS", "PRIOR_TASKS", "TANH_MIN_STD"]
 
 
 ACTION_DISTRIBUTIONS = ("tanh_normal", "normal")
+# brax's tanh-normal std is ``softplus(raw) + TANH_MIN_STD`` (the default
+# ``min_std`` of its ``NormalTanhDistribution``): a prior_residual policy's
+# initial std (``prior_noise_std``) is an offset on ``raw``, whose head starts
+# at zero (train/networks.py).
+TANH_MIN_STD = 0.001
 LR_SCHEDULES = (None, "ADAPTIVE_KL")
 POLICY_ARCHITECTURES = ("mlp", "per_joint", "prior_residual")  # train/networks.py
 # The tasks whose observation has the per-joint layout that "per_joint" reads.
@@ -74,6 +79,9 @@ class Preset:
     ``"prior_residual"`` (brax's MLP added to the task's prior action;
     tanh-normal, tasks in ``PRIOR_TASKS``). ``observation_std_min``: floor of
     the observation normalizer's std (see the field's comment).
+    ``prior_noise_std``: a ``"prior_residual"`` policy's initial std before
+    the squash (``None``: brax's, ``softplus(0) + 0.001 = 0.694``, what an
+    untrained zero last layer gives); > 0.001, brax's floor on that std.
     """
 
     description: str
@@ -111,6 +119,12 @@ class Preset:
     # sit at +-1 within 4e-6, and a range narrowed near a limit became an input
     # of 3e4, driving the PPO KL to 4e4-5e10 per update). None: brax's floor.
     observation_std_min: float | None = 1e-2
+    # Exploration of a prior_residual policy around its prior. Long steps make
+    # the action coarse: at 2.5 Hz the action range spans about the whole
+    # acceleration range, so the untrained std (0.694 before the squash) moves
+    # a joint by tenths of a radian within one 0.4 s step, past ball on plate's
+    # tracking tolerance (0.25 rad), in most sampled episodes.
+    prior_noise_std: float | None = None
 
     def replace(self, **changes: Any) -> Preset:
         """A copy with ``changes`` applied (``ValueError`` for an unknown field)."""
@@ -248,4 +262,6 @@ def network_kwargs(preset: Preset) -> dict[str, Any]:
             "noise_std_type": "log" if preset.action_distribution == "normal" else "scalar",
             "init_noise_std": preset.init_noise_std,
             "policy_architecture": preset.policy_architecture,
-            "observation_std_min": preset.observation_std_min}
+            "observation_std_min": preset.observation_std_min,
+            **({} if preset.prior_noise_std is None
+               else {"prior_noise_std": preset.prior_noise_std})}

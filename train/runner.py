@@ -35,6 +35,7 @@ from train.presets import (
     PER_JOINT_TASKS,
     POLICY_ARCHITECTURES,
     PRIOR_TASKS,
+    TANH_MIN_STD,
     Preset,
     get_preset,
     network_kwargs,
@@ -161,6 +162,14 @@ def _check_preset(p: Preset) -> None:
             and math.isfinite(p.observation_std_min) and p.observation_std_min > 0):
         raise ValueError(f"preset.observation_std_min must be > 0 or None, "
                          f"got {p.observation_std_min!r}")
+    if p.prior_noise_std is not None:
+        if p.policy_architecture != "prior_residual":
+            raise ValueError("preset.prior_noise_std applies only to policy_architecture "
+                             f"'prior_residual', got {p.policy_architecture!r}")
+        if not (isinstance(p.prior_noise_std, (int, float)) and math.isfinite(p.prior_noise_std)
+                and p.prior_noise_std > TANH_MIN_STD):
+            raise ValueError(f"preset.prior_noise_std must be > {TANH_MIN_STD} or None, "
+                             f"got {p.prior_noise_std!r}")
     if p.learning_rate_schedule not in LR_SCHEDULES:
         raise ValueError(f"preset.learning_rate_schedule must be one of {LR_SCHEDULES}, "
                          f"got {p.learning_rate_schedule!r}")
