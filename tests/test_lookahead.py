@@ -45,6 +45,17 @@ def _check_rollout(limits, dt, pos0, acts, tol, label):
     return tr
 
 
+# The lookahead starts each end's search from the base range as computed inside
+# the rollout's program; the base range the test compares it with is another
+# XLA program (outside the scan), and the two round apart. At 2.5 Hz on these
+# states (random limits, bang-bang, session 27) by up to 3.2e-13 rad/s^2,
+# 1e-14 of the acceleration span, on 262 of 3360 lower ends; the base range's
+# own rolled and unrolled programs differ by as much there. So containment is
+# checked up to this fraction of the acceleration span, 100x that rounding and
+# far below any width the tests resolve.
+PROGRAM_ROUNDING = 1e-12
+
+
 # The lookahead is experimental (see the module docstring), so its long checks
 # run with ``pytest -m slow`` and not in CI: the 1 Hz rollouts took 220 s and
 # the oracle test 157 s of a 21-minute suite on the 2-core CPU (session 14).
@@ -58,10 +69,12 @@ def test_lookahead_rollouts_are_safe_in_continuous_time(freq):
         pos0 = _start_positions(limits, seed, np.float64)
         acts = actions(mode, seed, STEPS, (BATCH, 7), switch_prob=0.3)
         tr = _check_rollout(limits, dt, pos0, acts, TOL, f"{kind} {mode}")
-        # The lookahead range contains the base range at every visited state.
+        # The lookahead range contains the base range at every visited state
+        # (up to the rounding between two programs, PROGRAM_ROUNDING).
         lo, hi = js.safe_acceleration_range(limits, dt, tr.pos[:-1], tr.vel[:-1], tr.acc[:-1])
-        assert (np.asarray(tr.acc_lo) <= np.asarray(lo)).all()
-        assert (np.asarray(tr.acc_hi) >= np.asarray(hi)).all()
+        slack = PROGRAM_ROUNDING * (np.asarray(limits.acc_max) - np.asarray(limits.acc_min))
+        assert (np.asarray(tr.acc_lo) <= np.asarray(lo) + slack).all()
+        assert (np.asarray(tr.acc_hi) >= np.asarray(hi) - slack).all()
 
 
 GRID = 201  # setpoints per range checked by the test below (0.5% apart)
