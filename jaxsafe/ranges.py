@@ -132,9 +132,10 @@ def safe_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc, 
       follows the state (float32 or float64); ``status`` is int32.
 
     Scope of the guarantee: verified (not proven) for states reached from
-    rest inside the limits by setpoints inside the range (the module
-    docstring says how). Status OK alone does not imply it: at 1 Hz some
-    states that such rollouts do not reach have a range wider than exact,
+    rest inside the limits by setpoints inside the range
+    (:mod:`jaxsafe.certificates`, "Why no dead ends"). Status OK alone
+    does not imply it: at 1 Hz some states that such rollouts do not reach
+    have a range wider than exact,
     whose end leads to a state with no safe setpoint
     (``tests/test_safety.py``, an ``xfail`` test).
     """
