@@ -121,9 +121,9 @@ class Preset:
     observation_std_min: float | None = 1e-2
     # Exploration of a prior_residual policy around its prior. Long steps make
     # the action coarse: at 2.5 Hz the action range spans about the whole
-    # acceleration range, so the untrained std (0.694 before the squash) moves
-    # a joint by tenths of a radian within one 0.4 s step, past ball on plate's
-    # tracking tolerance (0.25 rad), in most sampled episodes.
+    # acceleration range, and with the untrained std (0.694 before the squash)
+    # ball on plate's runs failed tracking in 36-95% of the evaluations after
+    # training began; at 0.05 they did not (README, ball on plate at 2.5 Hz).
     prior_noise_std: float | None = None
 
     def replace(self, **changes: Any) -> Preset:
