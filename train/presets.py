@@ -263,5 +263,4 @@ def network_kwargs(preset: Preset) -> dict[str, Any]:
             "init_noise_std": preset.init_noise_std,
             "policy_architecture": preset.policy_architecture,
             "observation_std_min": preset.observation_std_min,
-            **({} if preset.prior_noise_std is None
-               else {"prior_noise_std": preset.prior_noise_std})}
+            "prior_noise_std": preset.prior_noise_std}
