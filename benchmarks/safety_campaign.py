@@ -1,6 +1,6 @@
 """Safety at scale: many robots, random limits, every interval checked exactly.
 
-``python benchmarks/safety_campaign.py --joint-steps 1e7 [--dtype float64]``
+``python benchmarks/safety_campaign.py --joint-steps 1e7 [--dtype float64] [--start moving]``
 ``python benchmarks/safety_campaign.py --replay SEED:ROBOT``
 ``python benchmarks/safety_campaign.py --dtype float32 --device-actions ...`` (accelerators)
 
@@ -8,8 +8,12 @@ Each chunk draws ``--robots`` robots of 7 joints from a seed: asymmetric
 random limits (scale of the iiwa, see ``draw_chunk``), a prediction frequency
 log-uniform in [1, 1000] Hz, a jerk factor in [0.2, 1.0], a start at rest at a
 random position inside the limits, and an action mode (random, bang-bang with
-random switching, or constant). A ``lax.scan`` rolls all of them through
-``safe_acceleration_range`` and, in the same jitted computation, checks every
+random switching, or constant). ``--start moving`` gives every joint a random
+velocity and acceleration as well (:func:`draw_start`), kept where the
+range's status there is OK (the other joints start at rest). The guarantee
+promises nothing there, since such states need not be reachable from rest;
+the campaign measures how the range degrades. A ``lax.scan`` rolls all of
+them through ``safe_acceleration_range`` and, in the same jitted computation, checks every
 interval exactly in continuous time (extrema of the quadratic velocity and the
 cubic position, in float64 even for float32 rollouts), counting empty ranges,
 non-finite outputs and flagged states. Prints a table and writes
@@ -44,6 +48,9 @@ RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 N_JOINTS = 7
 MODES = ("random", "bang", "const")
 FIELDS = ("pos", "vel", "acc", "jerk")
+# The issue's continuous-time guarantee, as a fraction of the span: a joint
+# whose worst excess passes it counts as violating.
+GUARANTEE = {np.dtype(np.float64): 1e-9, np.dtype(np.float32): 1e-4}
 
 
 def _draw_robots(rng, robots: int):
@@ -92,6 +99,36 @@ def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None):
     bang = np.cumprod(np.where(switch, -1.0, 1.0), axis=0)
     acts = np.where(mode == 0, rand, np.where(mode == 1, bang, const))
     return limits.astype(dtype), dt.astype(dtype), pos0.astype(dtype), acts.astype(dtype), info
+
+
+# --start moving: the start acceleration is a uniform draw inside the limits
+# times a per-robot factor u^2 (u uniform in [0, 1]), so that small and large
+# accelerations both occur; at 1 Hz a uniform draw alone is mostly flagged.
+START_ACC_POWER = 2.0
+
+
+def draw_start(seed: int, limits, dt, pos0, robots: int, select=None):
+    """Random start velocities and accelerations, ``(vel0, acc0)`` like ``pos0``.
+
+    Drawn from their own stream (``seed`` with a second key), so the chunk's
+    other draws are unchanged; ``select`` as in :func:`draw_chunk` (``limits``,
+    ``dt``, ``pos0`` are already the selected robots'). Velocities are uniform
+    inside the limits; accelerations see ``START_ACC_POWER``. Where the range's
+    status at the start is not OK, that joint starts at rest instead.
+    """
+    rng = np.random.default_rng([seed, 1])
+    shape = (robots, N_JOINTS)
+    robot = slice(None) if select is None else select
+    u_v = rng.uniform(-1.0, 1.0, shape)[robot]
+    u_a = (rng.uniform(-1.0, 1.0, shape)
+           * rng.uniform(0.0, 1.0, (robots, 1)) ** START_ACC_POWER)[robot]
+    inside = lambda u, lo, hi: np.where(u > 0, u * hi, -u * lo)  # noqa: E731
+    vel0 = inside(u_v, np.asarray(limits.vel_min), np.asarray(limits.vel_max))
+    acc0 = inside(u_a, np.asarray(limits.acc_min), np.asarray(limits.acc_max))
+    vel0, acc0 = vel0.astype(pos0.dtype), acc0.astype(pos0.dtype)
+    status = np.asarray(js.safe_acceleration_range_with_status(limits, dt, pos0, vel0, acc0)[2])
+    ok = status == js.Status.OK
+    return np.where(ok, vel0, 0.0).astype(pos0.dtype), np.where(ok, acc0, 0.0).astype(pos0.dtype)
 
 
 class DeviceActions(NamedTuple):
@@ -159,10 +196,13 @@ def _check_step(limits, dt, lim64, dt64, carry, action):
             jnp.maximum(worst, new), jnp.maximum(worst_local, local), counts)
 
 
-def _initial_carry(pos0):
+def _initial_carry(pos0, vel0=None, acc0=None):
     z = jnp.zeros_like(pos0)
+    vel0 = z if vel0 is None else vel0
+    acc0 = z if acc0 is None else acc0
     z64 = z.astype(jnp.float64)
-    return ((pos0, z, z, z, z), (pos0.astype(jnp.float64), z64, z64, z64, z64),
+    f64 = lambda x: x.astype(jnp.float64)  # noqa: E731
+    return ((pos0, vel0, acc0, z, z), (f64(pos0), f64(vel0), f64(acc0), z64, z64),
             jnp.full((4, *pos0.shape), -jnp.inf), jnp.full((2, *pos0.shape), -jnp.inf),
             jnp.zeros(3, jnp.int64))
 
@@ -173,16 +213,17 @@ def _summary(carry):
 
 
 @jax.jit
-def run_chunk(limits, dt, pos0, acts):
-    """Roll out and check; per robot-joint worst violations and counts."""
+def run_chunk(limits, dt, pos0, acts, vel0=None, acc0=None):
+    """Roll out and check; per robot-joint worst violations and counts.
+    Starts at rest at ``pos0`` unless ``vel0``, ``acc0`` are given."""
     lim64, dt64 = _float64(limits, dt)
     carry, _ = jax.lax.scan(lambda c, act: (_check_step(limits, dt, lim64, dt64, c, act), None),
-                            _initial_carry(pos0), acts)
+                            _initial_carry(pos0, vel0, acc0), acts)
     return _summary(carry)
 
 
 @functools.partial(jax.jit, static_argnames="steps")
-def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int):
+def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None, acc0=None):
     """:func:`run_chunk` with the actions drawn on the device, step by step."""
 
     def draw(key, t):  # one robot's 7 uniform and 7 switching draws at step t
@@ -198,25 +239,35 @@ def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int):
 
     lim64, dt64 = _float64(limits, dt)
 
-    (carry, _), _ = jax.lax.scan(body, (_initial_carry(pos0), jnp.ones_like(pos0)),
+    (carry, _), _ = jax.lax.scan(body, (_initial_carry(pos0, vel0, acc0), jnp.ones_like(pos0)),
                                  jnp.arange(steps))
     return _summary(carry)
 
 
-def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select=None):
+def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select=None,
+         start: str = "rest"):
     """Draw chunk ``seed`` and check it; ``select`` (an index array) keeps only
-    those robots, with the actions they had in the whole chunk (replay)."""
+    those robots, with the actions they had in the whole chunk (replay).
+    ``info["moving"]``: how many joints start moving (``start="moving"``)."""
     sel = (lambda tree: tree) if select is None else (
         lambda tree: jax.tree_util.tree_map(lambda x: x[select], tree))
     if device_actions:
         limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype)
-        return run_chunk_device(*sel((limits, dt, pos0, gen)), steps), info
-    limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select)
-    return run_chunk(limits, dt, pos0, jnp.asarray(acts)), info
+        limits, dt, pos0, gen = sel((limits, dt, pos0, gen))
+    else:
+        limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select)
+    vel0 = acc0 = None
+    if start == "moving":
+        vel0, acc0 = draw_start(seed, limits, dt, pos0, robots, select)
+        info["moving"] = int(((vel0 != 0) | (acc0 != 0)).sum())
+    if device_actions:
+        return run_chunk_device(limits, dt, pos0, gen, steps, vel0, acc0), info
+    return run_chunk(limits, dt, pos0, jnp.asarray(acts), vel0, acc0), info
 
 
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
-             device_actions: bool = False, max_seconds: float = np.inf, progress=None):
+             device_actions: bool = False, max_seconds: float = np.inf, progress=None,
+             start: str = "rest"):
     """Check chunks until ``joint_steps`` (or, after a chunk, until ``max_seconds``
     have passed: then fewer, as reported); ``progress(dict)`` after each chunk."""
     per_chunk = robots * N_JOINTS * steps
@@ -225,43 +276,49 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
     local_all = np.full(2, -np.inf)
     counts_all = np.zeros(3, np.int64)
     cases = []  # (worst fraction, field, seed, robot)
-    start = time.perf_counter()
+    moving = violating = 0
+    t0 = time.perf_counter()
     for c in range(chunks):
         seed = seed0 + c
-        out, _ = _run(seed, robots, steps, dtype, device_actions)
+        out, info = _run(seed, robots, steps, dtype, device_actions, start=start)
+        moving += info.get("moving", 0)
         worst, local, counts = jax.device_get(out)
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
         local_all = np.maximum(local_all, local)
         counts_all += counts
+        violating += int((worst.max(axis=0) > GUARANTEE[np.dtype(dtype)]).sum())
         per_robot = worst.max(axis=2)  # (4, robots)
         score = per_robot.max(0)
         for r in np.argsort(score)[-10:]:
             cases.append((float(score[r]), FIELDS[int(per_robot[:, r].argmax())], seed, int(r)))
         cases = sorted(cases, reverse=True)[:10]
         done = c + 1
-        elapsed = time.perf_counter() - start
+        elapsed = time.perf_counter() - t0
         if progress is not None:
             progress({"chunk": done, "of": chunks, "joint_steps": done * per_chunk,
                       "seconds": elapsed, "worst": dict(zip(FIELDS, worst_all.tolist())),
-                      "empty_nonfinite_flagged": counts_all.tolist()})
+                      "empty_nonfinite_flagged": counts_all.tolist(),
+                      "violating_joints": violating})
         if elapsed > max_seconds:
             break
-    seconds = time.perf_counter() - start
-    return {"joint_steps": done * per_chunk, "chunks": done, "robots": robots,
+    seconds = time.perf_counter() - t0
+    return {"start": start, "moving_joints": moving, "joint_steps": done * per_chunk,
+            "chunks": done, "robots": robots,
             "steps": steps, "dtype": np.dtype(dtype).name, "seconds": seconds,
             "actions": "device" if device_actions else "host",
             "worst": dict(zip(FIELDS, map(float, worst_all))),
             "worst_from_stored_state": {"pos": float(local_all[0]), "vel": float(local_all[1])},
             "empty_ranges": int(counts_all[0]), "nonfinite_outputs": int(counts_all[1]),
-            "flagged_states": int(counts_all[2]),
+            "flagged_states": int(counts_all[2]), "violating_joints": violating,
             "worst_cases": [{"fraction": f, "field": k, "replay": f"{s}:{r}"}
                             for f, k, s, r in cases]}
 
 
-def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False) -> None:
+def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False,
+           start: str = "rest") -> None:
     seed, robot = (int(x) for x in spec.split(":"))
     (worst, _, counts), info = _run(seed, robots, steps, dtype, device_actions,
-                                    select=np.array([robot]))
+                                    select=np.array([robot]), start=start)
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
@@ -284,21 +341,29 @@ def main(argv=None) -> int:
                              "no host-side (steps, robots, 7) arrays); other replays")
     parser.add_argument("--max-seconds", type=float, default=np.inf,
                         help="stop after the chunk that passes this wall time")
+    parser.add_argument("--start", choices=["rest", "moving"], default="rest",
+                        help="moving: random start velocities and accelerations where "
+                             "their status is OK (draw_start)")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
     dtype = np.dtype(args.dtype).type
     if args.replay:
-        replay(args.replay, args.robots, args.steps, dtype, args.device_actions)
+        replay(args.replay, args.robots, args.steps, dtype, args.device_actions, args.start)
         return 0
     out = campaign(args.joint_steps, args.robots, args.steps, dtype, args.seed,
                    args.device_actions, args.max_seconds,
-                   progress=lambda d: print(json.dumps(d), flush=True))
+                   progress=lambda d: print(json.dumps(d), flush=True), start=args.start)
     info = machine()
     out["machine"] = info
+    start_line = ("Start: at rest at a random position inside the limits." if args.start == "rest"
+                  else f"Start: moving (`--start moving`): {out['moving_joints']} of "
+                  f"{out['chunks'] * out['robots'] * N_JOINTS} joints start at a random velocity "
+                  "and acceleration whose status is OK, the others at rest.")
     lines = [f"# Safety campaign ({out['dtype']})", "", f"Machine: {info}", "",
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
              "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits)", "",
+             start_line, "",
              "Worst signed excess over the limits as a fraction of the span (> 0: a violation;",
              "<= 0: none, and how close the motion came): of the commanded setpoint",
              "trajectory integrated exactly (float64) from the start, and of each interval from",
@@ -309,16 +374,19 @@ def main(argv=None) -> int:
     lines += [f"| {k} | {v:.3e} | {local[k]:.3e} |" if k in local else f"| {k} | {v:.3e} | - |"
               for k, v in out["worst"].items()]
     lines += ["", f"empty ranges: {out['empty_ranges']}, non-finite outputs: "
-              f"{out['nonfinite_outputs']}, flagged states: {out['flagged_states']}", "",
+              f"{out['nonfinite_outputs']}, flagged states: {out['flagged_states']}; "
+              f"joints past the guarantee ({GUARANTEE[np.dtype(dtype)]:g} of the span): "
+              f"{out['violating_joints']}", "",
               "Ten robots closest to (or beyond) a limit (replay: "
               "`python benchmarks/safety_campaign.py --replay S:R "
               f"--robots {out['robots']} --steps {out['steps']} --dtype {out['dtype']}"
-              f"{' --device-actions' if out['actions'] == 'device' else ''}`):", ""]
+              f"{' --device-actions' if out['actions'] == 'device' else ''}"
+              f"{' --start moving' if args.start == 'moving' else ''}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
     text = "\n".join(lines) + "\n"
     print(text)
-    tag = args.tag or info["platform"]
+    tag = (args.tag or info["platform"]) + ("_moving" if args.start == "moving" else "")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"safety_campaign_{out['dtype']}_{tag}.md").write_text(text)
     (RESULTS / f"safety_campaign_{out['dtype']}_{tag}.json").write_text(json.dumps(out, indent=2))

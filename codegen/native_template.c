@@ -528,6 +528,17 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     return xl;
 }
 
+/* ranges._recovery_choice: 1 for lo, 2 for hi, 0 for a tie. */
+static int js_recovery_choice(const jaxsafe_prepared *p, double pos, double vel, double acc,
+                              double lo, double hi) {
+    double dt = p->dt, parts[3];
+    double s_lo = js_max(js_residual_parts(&p->upper, dt, pos, vel, acc, lo, parts),
+                         js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -lo, parts));
+    double s_hi = js_max(js_residual_parts(&p->upper, dt, pos, vel, acc, hi, parts),
+                         js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -hi, parts));
+    return s_lo < s_hi ? 1 : (s_hi < s_lo ? 2 : 0);
+}
+
 /* ranges.safe_acceleration_range_with_status, one joint. */
 int jaxsafe_range_prepared(const jaxsafe_prepared *p, double pos, double vel, double acc,
                            double *lo, double *hi) {
@@ -546,6 +557,9 @@ int jaxsafe_range_prepared(const jaxsafe_prepared *p, double pos, double vel, do
         double recovery = bad_hi ? h : l;
         if (bad_hi && bad_lo) recovery = vel > 0 ? h : l;
         if (empty) recovery = 0.5 * (l + h);
+        int choice = js_recovery_choice(p, pos, vel, acc, l, h);
+        if (choice == 1) recovery = l;
+        if (choice == 2) recovery = h;
         l = recovery;
         h = recovery;
     }

@@ -21,10 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsafe.certificates import Side, sides
+from jaxsafe.certificates import Side, residual, sides
 from jaxsafe.kinematics import step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
-from jaxsafe.search import DEFAULT_SOLVER, Solver, solver_of, upper_end
+from jaxsafe.search import DEFAULT_SOLVER, Solver, _compacted, solver_of, upper_end
 
 __all__ = [
     "Solver",
@@ -44,8 +44,11 @@ class Status:
     ``OK``: the range is safe. ``UPPER_UNRECOVERABLE`` / ``LOWER_UNRECOVERABLE``:
     no setpoint keeps an upper / lower limit (the state was already outside
     what is recoverable); the range collapses to the strongest correction the
-    jerk allows. ``EMPTY``: each side alone is recoverable but not both;
-    the range collapses to their midpoint. ``NONFINITE``: an input was NaN or
+    jerk allows, unless that breaks the other side's limits worse than the
+    other side's own end breaks this side's (then to that end; see
+    :func:`_recovery_choice`). ``EMPTY``: each side alone is recoverable but
+    not both; the range collapses to whichever side's end breaks the other
+    side less. ``NONFINITE``: an input was NaN or
     infinite; the range collapses to the current acceleration clipped into
     the acceleration limits (0 if that is not finite either).
     """
@@ -198,6 +201,31 @@ def _both_ends_in_one_solve(upper: Side, lower: Side, dt, state, mirrored, solve
     return ends[:n], ends[n:], bad[:n], bad[n:]
 
 
+def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
+    """Which end a collapsed range takes: 1.0 for ``lo``, 2.0 for ``hi``,
+    0.0 for a tie (then the rule of :class:`Status` without this choice).
+
+    ``lo`` and ``hi`` are the two sides' ends (a flagged side's end is its
+    strongest correction). Each is scored by the larger of the two sides'
+    residuals there (:func:`jaxsafe.certificates.residual`: the worst predicted
+    violation, a fraction of the span); the smaller score wins. Without it,
+    a state that each side could handle alone but not both (an EMPTY range
+    off the states the rollouts from rest reach) collapsed to the midpoint of
+    two ends that each side needed: at 4.9 Hz one such joint then broke
+    ``vel_min`` by 0.07 of its span, and the strongest corrections that
+    followed broke ``pos_max`` by 10 spans, where taking the lower side's end
+    breaks ``pos_max`` by 1.5e-8 of the span (``benchmarks/safety_campaign.py
+    --start moving``, replay ``1:337``).
+    """
+
+    def score(x):
+        return jnp.maximum(residual(upper, dt, pos, vel, acc, x),
+                           residual(lower, dt, -pos, -vel, -acc, -x))
+
+    s_lo, s_hi = score(lo), score(hi)
+    return jnp.where(s_lo < s_hi, 1.0, jnp.where(s_hi < s_lo, 2.0, 0.0)).astype(lo.dtype)
+
+
 def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
                       solver: Solver = DEFAULT_SOLVER):
     """:func:`_range_with_status` on sides prepared by :func:`sides`.
@@ -227,6 +255,17 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
     recovery = jnp.where(both, jnp.where(vel_s > 0, hi, lo), recovery)
     recovery = jnp.where(empty, 0.5 * (lo + hi), recovery)
     collapse = bad_hi | bad_lo | empty
+    # Which end, scored only where the range collapses: skipped where nothing
+    # does (under vmap the cond runs both branches, and the compaction keeps
+    # that to the collapsed elements). The choice carries no derivative; the
+    # end it picks does.
+    operands = jax.lax.stop_gradient((upper, lower, dt, pos_s, vel_s, acc_s, lo, hi))
+    choice = jax.lax.cond(
+        collapse.any(),
+        lambda: _compacted(collapse, operands, _recovery_choice, jnp.zeros_like(lo),
+                           solver.chunk),
+        lambda: jnp.zeros_like(lo))
+    recovery = jnp.where(choice == 1.0, lo, jnp.where(choice == 2.0, hi, recovery))
     lo = jnp.where(collapse, recovery, lo)
     hi = jnp.where(collapse, recovery, hi)
 

@@ -132,6 +132,46 @@ def test_float32_campaign_replays_are_safe():
     assert (np.asarray(counts) == 0).all(), f"empty, non-finite, flagged {counts}"
 
 
+# Robots of `benchmarks/safety_campaign.py --joint-steps 5e7 --start moving`
+# (float64, 512 robots x 500 steps) whose joints started at a random velocity
+# and acceleration with status OK and went on to break a limit, by 10, 88 and
+# 26 spans of the position, when a collapsed range took the midpoint (EMPTY)
+# or the strongest correction regardless of the other side (session 28).
+# Each start's range was already slightly wider than exact (a known defect
+# off the states reached from rest; see the xfail below), so a small excess
+# remains: MOVING_START_EXCESS bounds it, 4 times the largest measured over
+# the whole campaign (2.4e-5 of the span), far below the spans before.
+MOVING_REPLAYS = ["1:337", "10:363", "11:85"]
+MOVING_START_EXCESS = 1e-4
+
+
+def test_moving_start_replays_degrade_gracefully():
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from safety_campaign import draw_chunk, draw_start, run_chunk
+
+    batch = []
+    for spec in MOVING_REPLAYS:
+        seed, robot = (int(x) for x in spec.split(":"))
+        limits, dt, pos0, acts, _ = draw_chunk(seed, 512, 500, np.float64,
+                                               select=np.array([robot]))
+        batch.append((limits, dt, pos0, acts, *draw_start(seed, limits, dt, pos0, 512,
+                                                          np.array([robot]))))
+    cat = lambda *xs: np.concatenate(xs)  # noqa: E731
+    limits = jax.tree_util.tree_map(cat, *[b[0] for b in batch])
+    dt, pos0, vel0, acc0 = (cat(*[b[k] for b in batch]) for k in (1, 2, 4, 5))
+    assert (vel0 != 0).any(axis=1).all()  # every replay starts moving
+    acts = jnp.asarray(np.concatenate([b[3] for b in batch], axis=1))
+    worst, _, counts = run_chunk(limits, dt, pos0, acts, vel0, acc0)
+    worst = np.asarray(worst).max(axis=-1)  # (pos, vel, acc, jerk) x replay
+    for spec, w in zip(MOVING_REPLAYS, worst.T):
+        assert w[0] <= MOVING_START_EXCESS, f"{spec}: position excess {w[0]:.3g} of the span"
+        assert (w[1:] <= TOL[np.float64]).all(), f"{spec}: vel, acc, jerk excess {w[1:]}"
+    assert int(np.asarray(counts)[0]) == 0 and int(np.asarray(counts)[1]) == 0
+
+
 def test_campaign_draw_of_selected_robots_is_their_part_of_the_whole_chunk():
     import pathlib
     import sys
