@@ -32,7 +32,15 @@ defects (``xfail`` tests in ``tests/test_lookahead.py``, measured at 1 Hz on
   end at 33 of 223; ``jaxsafe.certificates``, "Why no dead ends"), so checking
   more setpoints would not make the extension sound;
 * the implicit gradients at the roots do not match central differences
-  (530 of 616 ends); they are finite.
+  (530 of 616 ends); they are finite. Not the bracket's convergence alone
+  (session 28, same 616 states): at 12 iterations the returned ends stop
+  short of the boundary (residual there -2e-3 at the median, as a fraction
+  of the span); at 40 they reach it, and 1152 of 1232 ends then sit on a
+  jump of the residual (a next state's status flips to flagged), where the
+  implicit function theorem does not apply. A residual made continuous
+  there (each next state's excess over the flag level added) removed the
+  jumps, yet with 40 iterations 379 of 471 smooth ends (derivative in
+  ``pos``) still differed: the cause is elsewhere and not found.
 
 ``benchmarks/tightness.py`` checks the range against the exact one.
 

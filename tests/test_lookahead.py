@@ -162,7 +162,9 @@ def test_lookahead_is_wider_than_the_base_and_never_wider_than_exact():
     "differences (530 of 616 ends at 1 Hz); cause not established (suspected: the residual "
     "is built from the base solver's finite-iteration ends, whose errors move the root); "
     "from 6be80fc (session 22) to session 26 the jvp raised TypeError instead, which an "
-    "xfail without raises= hid; session 26 saw it fail on the comparison again"))
+    "xfail without raises= hid; session 26 saw it fail on the comparison again; "
+    "session 28: not the bracket's convergence (40 iterations) nor the residual's jump "
+    "at a flagged next state alone (the module docstring)"))
 def test_lookahead_gradients_are_finite_and_match_central_differences():
     dt = 1.0
     limits = js.JointLimits.iiwa7(dt)
