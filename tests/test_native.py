@@ -58,8 +58,10 @@ def test_c_equals_jax_float64_on_reachable_and_random_states(reference):
     np.testing.assert_array_equal(status, ref["status"])
     np.testing.assert_allclose(lo, ref["lo"], rtol=RTOL, atol=0)
     np.testing.assert_allclose(hi, ref["hi"], rtol=RTOL, atol=0)
-    # The set covers every status the states can have, not only OK.
-    assert {0, 1, 2}.issubset(set(np.unique(status)))
+    # The set covers every status the states can have, not only OK: the
+    # collapsed ranges (flagged, EMPTY) compare the recovery choice too
+    # (measured: 7516, 5844, 7 and 94 states with status 1, 2, 3 and 4).
+    assert {0, 1, 2, 4}.issubset(set(np.unique(status)))
 
 
 def _c_rollout(limits, dt, pos0, acts):
