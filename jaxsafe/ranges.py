@@ -226,6 +226,47 @@ def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
     return jnp.where(s_lo < s_hi, 1.0, jnp.where(s_hi < s_lo, 2.0, 0.0)).astype(lo.dtype)
 
 
+@functools.cache  # one per chunk: a custom_vmap made once is traced once
+def _vmappable_choice(chunk: int):
+    """``choice(collapse, upper, lower, dt, pos, vel, acc, lo, hi)``:
+    :func:`_recovery_choice` where ``collapse``, 0.0 elsewhere, computed only
+    for the collapsed elements (:func:`jaxsafe.search._compacted`) and not at
+    all where none collapses (a ``cond``). Its vmap flattens the batch into
+    its elements, as the solver's does: a plain ``cond`` under ``vmap``
+    runs both branches for every element (an environment stepped by
+    ``jax.vmap`` would score every joint at every step). Measured on this
+    2-core CPU (``benchmarks/env_throughput.py --tasks velocity_kinematic
+    --envs 2048 --steps 200 --freq 20``, 4 runs each, interleaved): medians
+    1.46e5 decision steps/s against 1.42e5 before the choice existed, inside
+    the noise (single runs ranged 0.98e5 to 1.63e5).
+    No derivative (a zero tangent): the choice is piecewise constant.
+    """
+
+    @jax.custom_jvp
+    @jax.custom_batching.custom_vmap
+    def choice(collapse, *operands):
+        zeros = jnp.zeros_like(operands[-1])
+        return jax.lax.cond(
+            collapse.any(),
+            lambda: _compacted(collapse, operands, _recovery_choice, zeros, chunk),
+            lambda: zeros)
+
+    @choice.def_vmap
+    def _batched(axis_size, in_batched, *args):
+        def flat(v, batched):
+            return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
+
+        out = choice(*jax.tree_util.tree_map(flat, args, tuple(in_batched)))
+        return out.reshape(axis_size, -1), True
+
+    @choice.defjvp
+    def _zero_tangent(primals, tangents):
+        out = choice(*primals)
+        return out, jnp.zeros_like(out)
+
+    return choice
+
+
 def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
                       solver: Solver = DEFAULT_SOLVER):
     """:func:`_range_with_status` on sides prepared by :func:`sides`.
@@ -255,16 +296,9 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
     recovery = jnp.where(both, jnp.where(vel_s > 0, hi, lo), recovery)
     recovery = jnp.where(empty, 0.5 * (lo + hi), recovery)
     collapse = bad_hi | bad_lo | empty
-    # Which end, scored only where the range collapses: skipped where nothing
-    # does (under vmap the cond runs both branches, and the compaction keeps
-    # that to the collapsed elements). The choice carries no derivative; the
-    # end it picks does.
-    operands = jax.lax.stop_gradient((upper, lower, dt, pos_s, vel_s, acc_s, lo, hi))
-    choice = jax.lax.cond(
-        collapse.any(),
-        lambda: _compacted(collapse, operands, _recovery_choice, jnp.zeros_like(lo),
-                           solver.chunk),
-        lambda: jnp.zeros_like(lo))
+    # Which end; the choice carries no derivative, the end it picks does.
+    choice = _vmappable_choice(solver.chunk)(collapse, upper, lower, dt, pos_s, vel_s, acc_s,
+                                             lo, hi)
     recovery = jnp.where(choice == 1.0, lo, jnp.where(choice == 2.0, hi, recovery))
     lo = jnp.where(collapse, recovery, lo)
     hi = jnp.where(collapse, recovery, hi)
