@@ -24,7 +24,7 @@ import numpy as np
 from jaxsafe.certificates import Side, residual, sides
 from jaxsafe.kinematics import step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
-from jaxsafe.search import DEFAULT_SOLVER, Solver, _compacted, solver_of, upper_end
+from jaxsafe.search import DEFAULT_SOLVER, Solver, compacted, solver_of, upper_end
 
 __all__ = [
     "Solver",
@@ -230,7 +230,7 @@ def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
 def _vmappable_choice(chunk: int):
     """``choice(collapse, upper, lower, dt, pos, vel, acc, lo, hi)``:
     :func:`_recovery_choice` where ``collapse``, 0.0 elsewhere, computed only
-    for the collapsed elements (:func:`jaxsafe.search._compacted`) and not at
+    for the collapsed elements (:func:`jaxsafe.search.compacted`) and not at
     all where none collapses (a ``cond``). Its vmap flattens the batch into
     its elements, as the solver's does: a plain ``cond`` under ``vmap``
     runs both branches for every element (an environment stepped by
@@ -248,7 +248,7 @@ def _vmappable_choice(chunk: int):
         zeros = jnp.zeros_like(operands[-1])
         return jax.lax.cond(
             collapse.any(),
-            lambda: _compacted(collapse, operands, _recovery_choice, zeros, chunk),
+            lambda: compacted(collapse, operands, _recovery_choice, zeros, chunk),
             lambda: zeros)
 
     @choice.def_vmap

@@ -44,7 +44,7 @@ from jaxsafe.certificates import (
 from jaxsafe.tolerances import FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "check_solver", "solver_of",
-           "search_bounds", "solve", "upper_end"]
+           "search_bounds", "solve", "upper_end", "compacted"]
 
 
 class Solver(NamedTuple):
@@ -130,7 +130,7 @@ class Solver(NamedTuple):
     # (:func:`_vmappable_solver`). A first pass decides every side whose end the
     # closed-form cap or the start gives; only the rest (the start accepted, the
     # cap rejected) run the root finder, gathered into chunks of ``chunk``
-    # elements (:func:`_compacted`, a loop over the chunks they fill). On
+    # elements (:func:`compacted`, a loop over the chunks they fill). On
     # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
     # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
     # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
@@ -333,7 +333,7 @@ def _one_kernel(x):
     return jax.lax.optimization_barrier(jnp.stack([x, x]))[0]
 
 
-def _compacted(mask, operands, fn, default, chunk: int):
+def compacted(mask, operands, fn, default, chunk: int):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
 
     ``fn`` is elementwise over 1-D operands of one length and returns one
@@ -366,7 +366,7 @@ def _compacted(mask, operands, fn, default, chunk: int):
 def _vmappable_solver(solver: Solver, compact: bool):
     """:func:`_solve_elementwise` as a function of ``(side, dt, pos, vel, acc)``
     whose vmap flattens the batch into its elements (the solve is
-    elementwise) and compacts (:func:`_compacted`): an environment stepped
+    elementwise) and compacts (:func:`compacted`): an environment stepped
     by ``jax.vmap`` then computes its 7 joints' ranges in one compacted solve
     over all copies. Unbatched, it is the plain program (``compact=False``)
     or the compacted one (``compact=True``, what the vmap rule calls). Its
@@ -390,7 +390,7 @@ def _vmappable_solver(solver: Solver, compact: bool):
         run, infeasible = jnp.isnan(m), m == jnp.inf
         side, acc = operands[0], operands[4]
         decided = jnp.where(infeasible, bounds(side, acc)[0], m)
-        x = _compacted(run, operands,
+        x = compacted(run, operands,
                        lambda *o: _one_kernel(_solve_elementwise(*o, solver=solver)[0]), decided,
                        solver.chunk)
         # case is computed only where it is used (the derivative rule of
