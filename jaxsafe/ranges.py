@@ -24,7 +24,14 @@ import numpy as np
 from jaxsafe.certificates import Side, residual, sides
 from jaxsafe.kinematics import step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
-from jaxsafe.search import DEFAULT_SOLVER, Solver, compacted, solver_of, upper_end
+from jaxsafe.search import (
+    DEFAULT_SOLVER,
+    Solver,
+    compacted,
+    flattened_batch,
+    solver_of,
+    upper_end,
+)
 
 __all__ = [
     "Solver",
@@ -253,10 +260,7 @@ def _vmappable_choice(chunk: int):
 
     @choice.def_vmap
     def _batched(axis_size, in_batched, *args):
-        def flat(v, batched):
-            return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
-
-        out = choice(*jax.tree_util.tree_map(flat, args, tuple(in_batched)))
+        out = choice(*flattened_batch(axis_size, in_batched, args))
         return out.reshape(axis_size, -1), True
 
     @choice.defjvp

@@ -44,7 +44,7 @@ from jaxsafe.certificates import (
 from jaxsafe.tolerances import FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "check_solver", "solver_of",
-           "search_bounds", "solve", "upper_end", "compacted"]
+           "search_bounds", "solve", "upper_end", "compacted", "flattened_batch"]
 
 
 class Solver(NamedTuple):
@@ -333,6 +333,16 @@ def _one_kernel(x):
     return jax.lax.optimization_barrier(jnp.stack([x, x]))[0]
 
 
+def flattened_batch(axis_size: int, in_batched, args):
+    """A ``custom_vmap`` rule's operands as one flat batch: each leaf of
+    ``args`` broadcast to ``axis_size`` copies where unbatched, then reshaped
+    to 1-D (for elementwise functions whose vmap runs over all elements)."""
+    def flat(v, batched):
+        return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
+
+    return jax.tree_util.tree_map(flat, args, tuple(in_batched))
+
+
 def compacted(mask, operands, fn, default, chunk: int):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
 
@@ -399,11 +409,7 @@ def _vmappable_solver(solver: Solver, compact: bool):
 
     @solve.def_vmap
     def _batched(axis_size, in_batched, *args):
-        def flat(v, batched):
-            return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
-
-        outs = _vmappable_solver(solver, True)(*jax.tree_util.tree_map(flat, args,
-                                                                        tuple(in_batched)))
+        outs = _vmappable_solver(solver, True)(*flattened_batch(axis_size, in_batched, args))
         return tuple(o.reshape(axis_size, -1) for o in outs), (True, True, True)
 
     solve.defjvp(functools.partial(_plain_jvp, solver))
