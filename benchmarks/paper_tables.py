@@ -43,6 +43,18 @@ PAPER_TABLE3 = {
     ("on_plate", 2.5): 0.948, ("on_plate", None): 0.047,
 }
 
+# Ball on plate's task before session 29 (envs/ball_on_plate.py at 3c98047): an
+# evaluation without ``env_resolved`` was written then, and unless its run set
+# these fields they had these defaults. Holding still passed that task
+# (benchmarks/results/bop_baselines.md).
+BOP_DEFAULTS_BEFORE_S29 = {"reference_amplitude": 0.1, "tracking_tolerance": 0.25}
+
+
+def _bop_task(ev: dict) -> str:
+    """``amplitude / tolerance`` (rad) of a ball-on-plate evaluation's task."""
+    cfg = ev.get("env_resolved") or {**BOP_DEFAULTS_BEFORE_S29, **ev["env"]}
+    return f"{cfg['reference_amplitude']:g} / {cfg['tracking_tolerance']:g}"
+
 
 def _discover(runs_dir: pathlib.Path) -> list[pathlib.Path]:
     return sorted(p for p in runs_dir.iterdir() if (p / "config.json").is_file()) \
@@ -111,8 +123,9 @@ def tables(evals: list[dict]) -> str:
           "| optimal (ours, computed / paper) | trajectories to converge (ours / paper) "
           "| card | train wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
     t3 = ["## Table III: ball on plate", "",
-          "| run | variant | freq | success (ours / paper) | balancing error | tracking error "
-          "| card | train wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
+          "| run | variant | freq | task: amplitude / tolerance (rad) | success (ours / paper) "
+          "| balancing error | tracking error | card | train wall-clock (s) |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for ev in evals:
         freq, mode = float(ev["env"]["freq"]), ev["env"].get("action_mode", "safe")
         tr = ev["trained"]
@@ -136,17 +149,23 @@ def tables(evals: list[dict]) -> str:
                           f"{_f(conv.get('trajectories'), '.0f')} / {_f(p2[3], ',')} | "
                           f"{_card(ev)} | {_wall(ev)} |")
         else:
+            task = _bop_task(ev)
             paper = PAPER_TABLE3.get((variant, freq))
-            t3.append(f"| {name} | {variant} | {freq:g} | {_p(tr.get('success_rate'))} / "
-                      f"{_p(paper)} | {_p(tr.get('balancing_error_rate'))} | "
+            t3.append(f"| {name} | {variant} | {freq:g} | {task} | "
+                      f"{_p(tr.get('success_rate'))} / {_p(paper)} | "
+                      f"{_p(tr.get('balancing_error_rate'))} | "
                       f"{_p(tr.get('tracking_error_rate'))} | {_card(ev)} | {_wall(ev)} |")
-            base = ev.get("no_adaptations")
-            if base:  # the paper's baseline row: the reference followed, no policy
-                t3.append(f"| {name}: no adaptations | {variant} | {freq:g} | "
-                          f"{_p(base.get('success_rate'))} / "
-                          f"{_p(PAPER_TABLE3.get((variant, None)))} | "
-                          f"{_p(base.get('balancing_error_rate'))} | "
-                          f"{_p(base.get('tracking_error_rate'))} | - | - |")
+            # Baselines: the paper's (the reference followed, no policy), and
+            # holding still (a task it passes needs no balancing; not in the paper).
+            for key, label, theirs in (
+                    ("no_adaptations", "no adaptations", PAPER_TABLE3.get((variant, None))),
+                    ("hold_still", "hold still", None)):
+                base = ev.get(key)
+                if base:
+                    t3.append(f"| {name}: {label} | {variant} | {freq:g} | {task} | "
+                              f"{_p(base.get('success_rate'))} / {_p(theirs)} | "
+                              f"{_p(base.get('balancing_error_rate'))} | "
+                              f"{_p(base.get('tracking_error_rate'))} | - | - |")
     out = []
     for table in (t1, t2, t3):
         if len(table) > 4:

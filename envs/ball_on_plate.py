@@ -16,6 +16,16 @@ uniform in ``reference_freq`` Hz. It starts at rest at the home pose; joints
 2, 4 and 6 tilt the plate as it goes, so following it exactly lets the ball
 roll (the ``no_adaptations`` baseline, :func:`no_adaptations_policy`).
 
+The defaults make both baselines fail (measured with
+``benchmarks/bop_baselines.py``): following the reference lets the ball roll
+off, and holding still at the home pose (:func:`hold_still_policy`) breaks
+the tracking tolerance, which is half the largest amplitude
+(``TOLERANCE_PER_AMPLITUDE``), in every episode where some joint's reference
+moves farther than that. Until session 29 the defaults were an amplitude of
+0.1 rad and a tolerance of 0.25 rad: holding still then succeeded in every
+episode, "in place" and "on plate" alike, so a success rate said nothing of
+balancing.
+
 Episode criteria (Table III), checked at every decision step:
 
 * tracking error: a setpoint joint position deviates from the reference by
@@ -71,7 +81,8 @@ from envs.setpoints import (
 from envs.velocity_max import reward as shaped_reward
 
 __all__ = ["BallOnPlate", "default_config", "episode_outcome", "no_adaptations_policy",
-           "HOME_QPOS", "VARIANTS"]
+           "hold_still_policy", "sample_reference", "reference_state", "HOME_QPOS",
+           "VARIANTS"]
 
 VARIANTS = ("in_place", "on_plate")
 # Plate level (pitch q2 - q4 + q6 = 0; joint 4 turns about -y), elbow up, in front.
@@ -81,6 +92,15 @@ PLATE_THICK = 0.005    # m, half the plate's thickness
 BALL_RADIUS = 0.025    # m
 BALL_MASS = 0.1        # kg
 TRACK_WEIGHT = 0.5     # weight of the reference term against the balance term in the reward
+# Reference amplitude (rad): the largest |A_j|. With the tolerance below, each
+# joint may deviate by half of it, so three joints that pitch the plate (2, 4, 6)
+# can take back up to 0.3 rad of the reference's tilt, and two that roll it (3, 5)
+# 0.2 rad: enough to balance in most episodes, never by holding still.
+REFERENCE_AMPLITUDE = 0.2
+# Tracking tolerance as a fraction of the amplitude: below 1, so that holding
+# still fails wherever one joint's reference moves farther than the tolerance
+# (about 1 - 0.5^7 of the episodes, 7 joints with |A_j| uniform).
+TOLERANCE_PER_AMPLITUDE = 0.5
 OBS_SIZE = 3 * N_ARM + 2 * N_ARM + 6 * N_ARM + 4 + 1
 
 _ATTACH = f"""
@@ -133,9 +153,9 @@ def default_config() -> dict[str, Any]:
         "physics_dt": 1.0 / 240.0,
         "solver_unroll": True,
         "solver_compact": True,
-        "reference_amplitude": 0.1,
+        "reference_amplitude": REFERENCE_AMPLITUDE,
         "reference_freq": (0.1, 0.4),
-        "tracking_tolerance": 0.25,
+        "tracking_tolerance": TOLERANCE_PER_AMPLITUDE * REFERENCE_AMPLITUDE,
         "in_place_tolerance": 0.05,
         "ball_start_offset": 0.0,
     }
@@ -146,6 +166,15 @@ class Reference(NamedTuple):
 
     amp: jnp.ndarray
     omega: jnp.ndarray
+
+
+def sample_reference(k_amp: jax.Array, k_freq: jax.Array, amplitude: float,
+                     freq: tuple[float, float]) -> Reference:
+    """One episode's reference: ``A_j`` uniform in ``+-amplitude`` (rad), ``f_j``
+    uniform in ``freq`` (Hz), for the 7 joints (as :meth:`BallOnPlate.reset` draws it)."""
+    amp = jax.random.uniform(k_amp, (N_ARM,), jnp.float32, -1.0, 1.0) * amplitude
+    f = jax.random.uniform(k_freq, (N_ARM,), jnp.float32, *freq)
+    return Reference(amp, 2.0 * jnp.pi * f)
 
 
 def reference_state(ref: Reference, t):
@@ -233,10 +262,7 @@ class BallOnPlate(Env):
 
     def reset(self, rng: jax.Array) -> State:
         k_amp, k_freq, k_ball = jax.random.split(rng, 3)
-        amp = jax.random.uniform(k_amp, (N_ARM,), jnp.float32, -1.0, 1.0)
-        amp = amp * self.reference_amplitude
-        f = jax.random.uniform(k_freq, (N_ARM,), jnp.float32, *self.reference_freq)
-        ref = Reference(amp, 2.0 * jnp.pi * f)
+        ref = sample_reference(k_amp, k_freq, self.reference_amplitude, self.reference_freq)
         setpoint = rest_state(jnp.asarray(HOME_QPOS, jnp.float32))
         data = self.sim.init(setpoint.pos)
         start = jax.random.uniform(k_ball, (2,), jnp.float32, -1.0, 1.0) * self.ball_start_offset
@@ -359,6 +385,27 @@ def no_adaptations_policy(env: BallOnPlate):
         a_next = denorm(obs[..., 10 * n:11 * n], lim.acc_min, lim.acc_max)
         target = a_next + w * w * (q_ref - q) + 2.0 * w * (v_ref - v)
         return jnp.clip(js.acceleration_to_action(target, lo, hi), -1.0, 1.0)
+
+    return policy
+
+
+def hold_still_policy(env: BallOnPlate):
+    """``policy(key, obs) -> action``: hold the current setpoint still.
+
+    The action that maps onto acceleration 0 (clipped into ``[-1, 1]``). From
+    the rest state at reset the arm then stays at the home pose with the
+    plate level, so the ball stays where it is; the episode fails only on
+    the tracking tolerance. A task where this succeeds does not need any
+    balancing (see the module docstring).
+    """
+    lim = env.limits
+    n = N_ARM
+
+    def policy(key, obs):
+        del key
+        lo = obs[..., 3 * n:4 * n] * lim.acc_max
+        hi = obs[..., 4 * n:5 * n] * lim.acc_max
+        return jnp.clip(js.acceleration_to_action(jnp.zeros_like(lo), lo, hi), -1.0, 1.0)
 
     return policy
 

@@ -17,7 +17,14 @@ import pytest
 
 import envs
 import jaxsafe as js
-from envs.ball_on_plate import HOME_QPOS, episode_outcome, no_adaptations_policy
+from envs.ball_on_plate import (
+    HOME_QPOS,
+    default_config,
+    episode_outcome,
+    no_adaptations_policy,
+    reference_state,
+    sample_reference,
+)
 from envs.base import IIWA7_XML, ArmSimulator
 from envs.rollout import episodes
 
@@ -137,6 +144,37 @@ def test_ball_on_plate_no_adaptations(variant):
     assert (reward >= 0).all() and (reward <= 1).all()
     if variant == "on_plate":
         assert (m["balancing_failed"].max(axis=0) <= m["ball_off"].max(axis=0)).all()
+
+
+# Holding still may pass at most this fraction of the default task's episodes
+# (where every joint's reference stays within the tolerance of the home pose:
+# about 0.5^7 = 0.8% with |A_j| uniform and the tolerance half the amplitude).
+HOLD_STILL_PASS_MAX = 0.02
+
+
+def test_default_task_is_not_passed_by_holding_still():
+    """Ball on plate's defaults: the arm held at the home pose (where the
+    plate is level and the ball stays; benchmarks/bop_baselines.py measures
+    it with the physics) breaks the tracking tolerance in almost every
+    episode, at the decision steps of 20 Hz and of 2.5 Hz alike. Until session
+    29 (amplitude 0.1 rad, tolerance 0.25 rad) it never did."""
+    cfg = default_config()
+    keys = jax.random.split(jax.random.PRNGKey(29), 2000)
+
+    def hold_still_deviation(key, dt, seconds):
+        k_amp, k_freq, _ = jax.random.split(key, 3)  # as BallOnPlate.reset splits it
+        ref = sample_reference(k_amp, k_freq, cfg["reference_amplitude"],
+                               cfg["reference_freq"])
+        t = jnp.arange(1, round(seconds / dt) + 1, dtype=jnp.float32) * dt
+        pos = jax.vmap(lambda ti: reference_state(ref, ti)[0])(t)
+        return jnp.abs(pos - jnp.asarray(HOME_QPOS, jnp.float32)).max()
+
+    for dt, seconds in [(0.05, cfg["episode_seconds"]), (0.4, 6.0)]:
+        dev = np.asarray(jax.vmap(lambda k: hold_still_deviation(k, dt, seconds))(keys))
+        passed = np.mean(dev <= cfg["tracking_tolerance"])
+        assert passed <= HOLD_STILL_PASS_MAX, (dt, passed)
+        legacy = np.mean(dev * 0.1 / cfg["reference_amplitude"] <= 0.25)
+        assert legacy == 1.0
 
 
 @pytest.mark.slow

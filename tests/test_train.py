@@ -215,6 +215,23 @@ def test_existing_run_is_not_overwritten_and_resume_args_must_match(run, capsys)
     assert _tree_digest(run["out"]) == before
 
 
+def test_resume_refuses_a_changed_environment(run, tmp_path, capsys):
+    """environment.json holds the environment's whole config (defaults too);
+    a run whose environment changed since it started (here: as if a default
+    of jerk_factor had moved) is not resumed, and nothing is written."""
+    copy = tmp_path / "run"
+    shutil.copytree(run["out"], copy)
+    saved = json.loads((copy / "environment.json").read_text())
+    config = json.loads((copy / "config.json").read_text())
+    assert set(config["env"]) < set(saved) and saved["jerk_factor"] == 1.0
+    assert all(saved[k] == v for k, v in config["env"].items())
+    (copy / "environment.json").write_text(json.dumps({**saved, "jerk_factor": 0.5}))
+    before = _tree_digest(copy)
+    code, err = _cli(["--out", str(copy), "--resume", "--no-progress"], capsys)
+    assert code == 2 and "environment differs" in err and "jerk_factor" in err
+    assert _tree_digest(copy) == before
+
+
 def test_evaluate_writes_tables(run, tmp_path):
     from train.evaluate import evaluate
 
@@ -235,6 +252,7 @@ def test_evaluate_writes_tables(run, tmp_path):
     md = (copy / "evaluation.md").read_text()
     assert "Table I" in md and "Table II" in md
     assert json.loads((copy / "evaluation.json").read_text())["step"] == result["step"]
+    assert result["env_resolved"] == json.loads((copy / "environment.json").read_text())
 
 
 def test_smoke_preset_builds_every_task_on_its_default_backend():
@@ -259,10 +277,13 @@ def _synthetic_summary(**fields) -> dict:
     return out
 
 
-def test_table3_has_trained_random_and_no_adaptations_rows():
+def test_table3_has_trained_random_and_baseline_rows():
     """Ball on plate: the evaluation's markdown and paper_tables list the
-    trained policy beside random actions and the no-adaptations baseline,
-    each with its own rates (synthetic evaluation: no training needed)."""
+    trained policy beside random actions, the no-adaptations baseline and
+    holding still, each with its own rates, and paper_tables names the task
+    (amplitude / tolerance) of each row: the resolved config where the
+    evaluation has one, else the defaults before session 29 (synthetic
+    evaluation: no training needed)."""
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from paper_tables import tables
 
@@ -275,15 +296,22 @@ def test_table3_has_trained_random_and_no_adaptations_rows():
     ev = {"run": "runs/bop", "task": "ball_on_plate_on_plate", "env": {"freq": 20.0},
           "preset": "paper", "step": 5, "seed": 0, "episode_length": 100,
           "trained": summary(0.9, 0.1, 0.0), "random": summary(0.2, 0.7, 0.1),
-          "no_adaptations": summary(0.05, 0.95, 0.0)}
+          "no_adaptations": summary(0.05, 0.95, 0.0), "hold_still": summary(0.01, 0.0, 0.99)}
     md = markdown(ev)
     assert "| trained | 90.0% | 10.0% | 0.0% |" in md
     assert "| random | 20.0% | 70.0% | 10.0% |" in md
     assert "| no adaptations | 5.0% | 95.0% | 0.0% |" in md
+    assert "| hold still | 1.0% | 0.0% | 99.0% |" in md
     rows = tables([ev]).splitlines()
     base = [r for r in rows if "no adaptations" in r]
-    # ours 5.0% beside the paper's 4.7% (on plate, no adaptations)
-    assert len(base) == 1 and "| 5.0% / 4.7% | 95.0% | 0.0% |" in base[0]
+    # ours 5.0% beside the paper's 4.7% (on plate, no adaptations); the task
+    # of an evaluation without env_resolved: the defaults before session 29
+    assert len(base) == 1 and "| 0.1 / 0.25 | 5.0% / 4.7% | 95.0% | 0.0% |" in base[0]
+    still = [r for r in rows if "hold still" in r]
+    assert len(still) == 1 and "| 0.1 / 0.25 | 1.0% / - | 0.0% | 99.0% |" in still[0]
+    resolved = {**ev, "env_resolved": {"reference_amplitude": 0.2, "tracking_tolerance": 0.1}}
+    trained = [r for r in tables([resolved]).splitlines() if r.startswith("| bop (10 episodes) |")]
+    assert len(trained) == 1 and "| 0.2 / 0.1 | 90.0% / 98.5% |" in trained[0]
 
 
 def test_first_reaching_line_only_in_safe_mode():

@@ -20,7 +20,13 @@ Writes ``RUN/evaluation.json`` and ``RUN/evaluation.md`` with
   tracking errors, from the metrics named in :data:`TABLE3_METRICS`, for the
   trained policy, random actions and the paper's "no adaptations" baseline
   (the reference followed, the ball ignored:
-  :func:`envs.ball_on_plate.no_adaptations_policy`).
+  :func:`envs.ball_on_plate.no_adaptations_policy`), and holding still
+  (:func:`envs.ball_on_plate.hold_still_policy`: a task this passes needs
+  no balancing).
+
+``env_resolved`` in the result is the environment's whole config, defaults
+included (``env`` holds the run's overrides only): what was evaluated even
+after a default changes.
 
 ``--env '{"init_pos_fraction": 0.5}' --tag starts`` evaluates with changed
 environment fields (here: episodes from varied starts; the default, rest at
@@ -56,7 +62,14 @@ import numpy as np  # noqa: E402
 
 from train import checkpoints  # noqa: E402
 from train.presets import network_kwargs  # noqa: E402
-from train.runner import METRICS, SUMMARY, RunConfig, load_run_config, make_env  # noqa: E402
+from train.runner import (  # noqa: E402
+    METRICS,
+    SUMMARY,
+    RunConfig,
+    load_run_config,
+    make_env,
+    resolved_env_config,
+)
 
 __all__ = ["load_policy", "episode_metrics", "episode_metrics_of", "convergence", "evaluate",
            "provenance", "first_reaching", "optimal_reference", "TABLE3_METRICS",
@@ -373,6 +386,7 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
     policy, manifest = load_policy(checkpoint, config, env)
     t0 = time.time()
     result: dict[str, Any] = {"run": str(run), "task": config.task, "env": config.env,
+                              "env_resolved": resolved_env_config(env),
                               "tag": tag, "env_overrides": dict(env_overrides or {}),
                               "preset": config.preset_name, "checkpoint": str(checkpoint),
                               "step": manifest["step"], "seed": seed,
@@ -381,9 +395,10 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
     if references:
         policies["random"] = random_policy(env.action_size)
         if config.task.startswith("ball_on_plate"):
-            from envs.ball_on_plate import no_adaptations_policy
+            from envs.ball_on_plate import hold_still_policy, no_adaptations_policy
 
             policies["no_adaptations"] = no_adaptations_policy(env)
+            policies["hold_still"] = hold_still_policy(env)
     for name, values in zip(policies, episode_metrics_of(env, list(policies.values()),
                                                           episodes, seed)):
         result[name] = _summaries(values)
@@ -464,7 +479,7 @@ def markdown(r: dict[str, Any]) -> str:
         names = ["success", *TABLE3_METRICS]
         lines += ["## Table III", "", "| policy | " + " | ".join(names) + " |",
                   "|---|" + "---|" * len(names)]
-        for key in ("trained", "random", "no_adaptations"):
+        for key in ("trained", "random", "no_adaptations", "hold_still"):
             if key in r and "success_rate" in r[key]:
                 lines.append(f"| {key.replace('_', ' ')} | "
                              + " | ".join(_pct(r[key][f"{n}_rate"]) for n in names) + " |")

@@ -3,6 +3,7 @@
 A run folder holds::
 
     config.json           everything that defines the run (written first)
+    environment.json      the environment's whole config, defaults included
     metrics.jsonl         one JSON line per evaluation: global step, wall time, metrics
     tb/                   TensorBoard event files (tensorboardX)
     checkpoints/<step>/   one checkpoint per evaluation (train.checkpoints)
@@ -43,9 +44,10 @@ from train.presets import (
 )
 
 __all__ = ["RunConfig", "TrainResult", "train", "make_env", "keep_metric_keys", "default_out",
-           "load_run_config"]
+           "load_run_config", "resolved_env_config"]
 
 CONFIG = "config.json"
+ENVIRONMENT = "environment.json"
 METRICS = "metrics.jsonl"
 SUMMARY = "summary.json"
 
@@ -188,6 +190,30 @@ def default_out(config: RunConfig) -> pathlib.Path:
     freq = f"{config.env['freq']:g}".replace(".", "p")
     return pathlib.Path("runs") / (f"{config.task}_{freq}hz_{config.env['action_mode']}_"
                                    f"{config.preset_name}")
+
+
+def resolved_env_config(env) -> dict[str, Any] | None:
+    """The environment's whole config (its ``config`` attribute: defaults and
+    overrides), as JSON values (tuples become lists); ``None`` if it has none.
+
+    ``config.json`` keeps only the fields a run sets, so this is what says
+    which task a run trained on once a default changes."""
+    cfg = getattr(env, "config", None)
+    return None if cfg is None else json.loads(json.dumps(cfg))
+
+
+def _check_environment(out: pathlib.Path, env) -> None:
+    """On resume: the environment must be the one the run started with
+    (``ValueError`` naming the fields whose value changed, e.g. a default)."""
+    path = out / ENVIRONMENT
+    if not path.is_file():  # run folders written before session 29 have none
+        return
+    saved, now = json.loads(path.read_text()), resolved_env_config(env)
+    if saved != now:
+        fields = sorted(k for k in set(saved) | set(now or {})
+                        if saved.get(k) != (now or {}).get(k))
+        raise ValueError(f"resume: the environment differs from the one the run in {out} "
+                         f"started with (fields {fields}; a default changed?)")
 
 
 def make_env(config: RunConfig):
@@ -344,6 +370,8 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
             raise ValueError(f"init_from: {exc}") from exc
 
     env = env_factory(config)
+    if resume:
+        _check_environment(out, env)
     episode_length = int(env.episode_length)
     kwargs = ppo_kwargs(config.preset, config.env["freq"], episode_length)
     n_dev = jax.local_device_count()
@@ -369,6 +397,9 @@ def train(config: RunConfig, out: str | pathlib.Path, *, resume: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
         (out / CONFIG).write_text(json.dumps(config.to_json(), indent=1, sort_keys=True))
+        resolved = resolved_env_config(env)
+        if resolved is not None:
+            (out / ENVIRONMENT).write_text(json.dumps(resolved, indent=1, sort_keys=True))
     summary = _read_summary(out)
     segment = len(summary["segments"])
     wall_before = 0.0
