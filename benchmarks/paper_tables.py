@@ -53,7 +53,9 @@ BOP_DEFAULTS_BEFORE_S29 = {"reference_amplitude": 0.1, "tracking_tolerance": 0.2
 def _bop_task(ev: dict) -> str:
     """``amplitude / tolerance`` (rad) of a ball-on-plate evaluation's task."""
     cfg = ev.get("env_resolved") or {**BOP_DEFAULTS_BEFORE_S29, **ev["env"]}
-    return f"{cfg['reference_amplitude']:g} / {cfg['tracking_tolerance']:g}"
+    amp = cfg["reference_amplitude"]
+    amp = ", ".join(f"{a:g}" for a in amp) if isinstance(amp, (list, tuple)) else f"{amp:g}"
+    return f"{amp} / {cfg['tracking_tolerance']:g}"
 
 
 def _discover(runs_dir: pathlib.Path) -> list[pathlib.Path]:

@@ -11,20 +11,32 @@ environment here (:mod:`envs.setpoints`); the simulated arm tracks them
 Reference trajectory (generated per episode at reset, closed form): from the
 home pose ``HOME_QPOS`` (plate level, 0.59 m in front of the base at 0.77 m),
 each joint moves by ``A_j (1 - cos(w_j t)) / 2`` with amplitude ``A_j``
-uniform in ``+-reference_amplitude`` rad and ``w_j = 2 pi f_j``, ``f_j``
-uniform in ``reference_freq`` Hz. It starts at rest at the home pose; joints
-2, 4 and 6 tilt the plate as it goes, so following it exactly lets the ball
-roll (the ``no_adaptations`` baseline, :func:`no_adaptations_policy`).
+uniform in ``+-reference_amplitude[j]`` rad (one number: the same for every
+joint) and ``w_j = 2 pi f_j``, ``f_j`` uniform in ``reference_freq`` Hz. It
+starts at rest at the home pose. Joints 2, 4 and 6 pitch the plate and 3 and 5
+roll it, so following the reference exactly lets the ball roll (the
+``no_adaptations`` baseline, :func:`no_adaptations_policy`); joints 1 and 7
+turn it without tilting it (1 about the base, carrying the plate sideways).
 
-The defaults make both baselines fail (measured with
-``benchmarks/bop_baselines.py``): following the reference lets the ball roll
-off, and holding still at the home pose (:func:`hold_still_policy`) breaks
-the tracking tolerance, which is half the largest amplitude
-(``TOLERANCE_PER_AMPLITUDE``), in every episode where some joint's reference
-moves farther than that. Until session 29 the defaults were an amplitude of
-0.1 rad and a tolerance of 0.25 rad: holding still then succeeded in every
-episode, "in place" and "on plate" alike, so a success rate said nothing of
-balancing.
+The defaults (``REFERENCE_AMPLITUDE``, ``TRACKING_TOLERANCE``) make both
+policy-free baselines fail and leave room to balance (measured with
+``benchmarks/bop_baselines.py``):
+
+* following the reference lets the ball roll off;
+* holding still at the home pose (:func:`hold_still_policy`) keeps the plate
+  level but breaks the tracking tolerance wherever joint 1's or 7's
+  reference moves farther than it (all but about (0.1 / 0.4)^2 = 6% of the
+  episodes);
+* the tilting joints' amplitude equals the tolerance, so a policy may always
+  hold those at the home pose and the plate level; but joint 1's motion
+  carries the plate up to 0.24 m sideways (0.59 m x 0.4 rad), and on a level
+  plate a rolling ball lags 5/7 of that (up to 0.17 m, more than the plate's
+  half side): it stays in place only where the policy tilts the plate to
+  carry it along.
+
+Until session 29 every joint's amplitude was 0.1 rad and the tolerance
+0.25 rad: holding still succeeded in every episode, "in place" and "on
+plate" alike, so a success rate said nothing of balancing.
 
 Episode criteria (Table III), checked at every decision step:
 
@@ -81,8 +93,8 @@ from envs.setpoints import (
 from envs.velocity_max import reward as shaped_reward
 
 __all__ = ["BallOnPlate", "default_config", "episode_outcome", "no_adaptations_policy",
-           "hold_still_policy", "sample_reference", "reference_state", "HOME_QPOS",
-           "VARIANTS"]
+           "hold_still_policy", "level_plate_policy", "sample_reference", "reference_state",
+           "HOME_QPOS", "TURNING_JOINTS", "VARIANTS"]
 
 VARIANTS = ("in_place", "on_plate")
 # Plate level (pitch q2 - q4 + q6 = 0; joint 4 turns about -y), elbow up, in front.
@@ -92,15 +104,13 @@ PLATE_THICK = 0.005    # m, half the plate's thickness
 BALL_RADIUS = 0.025    # m
 BALL_MASS = 0.1        # kg
 TRACK_WEIGHT = 0.5     # weight of the reference term against the balance term in the reward
-# Reference amplitude (rad): the largest |A_j|. With the tolerance below, each
-# joint may deviate by half of it, so three joints that pitch the plate (2, 4, 6)
-# can take back up to 0.3 rad of the reference's tilt, and two that roll it (3, 5)
-# 0.2 rad: enough to balance in most episodes, never by holding still.
-REFERENCE_AMPLITUDE = 0.2
-# Tracking tolerance as a fraction of the amplitude: below 1, so that holding
-# still fails wherever one joint's reference moves farther than the tolerance
-# (about 1 - 0.5^7 of the episodes, 7 joints with |A_j| uniform).
-TOLERANCE_PER_AMPLITUDE = 0.5
+# Reference amplitude per joint (rad; see the module docstring): the plate's
+# turning joints 1 and 7 move 4 times as far as the tilting joints 2 to 6.
+REFERENCE_AMPLITUDE = (0.4, 0.1, 0.1, 0.1, 0.1, 0.1, 0.4)
+# Tracking tolerance (rad): the tilting joints' amplitude (they can always be
+# held at the home pose) and a quarter of the turning joints' (holding those
+# still fails in about 1 - 0.25^2 of the episodes).
+TRACKING_TOLERANCE = 0.1
 OBS_SIZE = 3 * N_ARM + 2 * N_ARM + 6 * N_ARM + 4 + 1
 
 _ATTACH = f"""
@@ -137,7 +147,7 @@ def default_config() -> dict[str, Any]:
     ``soft_threshold``, ``physics_dt`` (s), ``solver_unroll``, ``solver_compact`` as in
     :mod:`envs.velocity_max`;
     ``variant`` in ``VARIANTS``; ``backend`` only ``"mjx"``;
-    ``reference_amplitude`` (rad), ``reference_freq`` (Hz, ``(lo, hi)``),
+    ``reference_amplitude`` (rad, one number or 7), ``reference_freq`` (Hz, ``(lo, hi)``),
     ``tracking_tolerance`` (rad), ``in_place_tolerance`` (m),
     ``ball_start_offset`` (m, the ball starts uniform in ``+-offset`` around
     the centre).
@@ -155,7 +165,7 @@ def default_config() -> dict[str, Any]:
         "solver_compact": True,
         "reference_amplitude": REFERENCE_AMPLITUDE,
         "reference_freq": (0.1, 0.4),
-        "tracking_tolerance": TOLERANCE_PER_AMPLITUDE * REFERENCE_AMPLITUDE,
+        "tracking_tolerance": TRACKING_TOLERANCE,
         "in_place_tolerance": 0.05,
         "ball_start_offset": 0.0,
     }
@@ -168,11 +178,25 @@ class Reference(NamedTuple):
     omega: jnp.ndarray
 
 
-def sample_reference(k_amp: jax.Array, k_freq: jax.Array, amplitude: float,
+def _amplitudes(value) -> np.ndarray:
+    """``reference_amplitude`` as 7 finite amplitudes > 0 (rad); one number is
+    every joint's (``ValueError`` naming the field otherwise)."""
+    values = value if isinstance(value, (tuple, list)) else [value]
+    if (len(values) not in (1, N_ARM)
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                       and np.isfinite(x) and x > 0 for x in values)):
+        raise ValueError(f"reference_amplitude must be one number > 0 or {N_ARM} of them "
+                         f"(rad), got {value!r}")
+    return np.broadcast_to(np.asarray(values, np.float64), (N_ARM,)).copy()
+
+
+def sample_reference(k_amp: jax.Array, k_freq: jax.Array, amplitude,
                      freq: tuple[float, float]) -> Reference:
-    """One episode's reference: ``A_j`` uniform in ``+-amplitude`` (rad), ``f_j``
-    uniform in ``freq`` (Hz), for the 7 joints (as :meth:`BallOnPlate.reset` draws it)."""
-    amp = jax.random.uniform(k_amp, (N_ARM,), jnp.float32, -1.0, 1.0) * amplitude
+    """One episode's reference: ``A_j`` uniform in ``+-amplitude[j]`` (rad; one
+    number or 7), ``f_j`` uniform in ``freq`` (Hz), for the 7 joints (as
+    :meth:`BallOnPlate.reset` draws it)."""
+    amp = jax.random.uniform(k_amp, (N_ARM,), jnp.float32, -1.0, 1.0)
+    amp = amp * jnp.asarray(amplitude, jnp.float32)
     f = jax.random.uniform(k_freq, (N_ARM,), jnp.float32, *freq)
     return Reference(amp, 2.0 * jnp.pi * f)
 
@@ -215,7 +239,7 @@ class BallOnPlate(Env):
         self.soft_threshold = cfgmod.check_fraction(cfg, "soft_threshold")
         physics_dt = cfgmod.check_positive(cfg, "physics_dt")
         self.solver = solver_of(cfg)
-        self.reference_amplitude = cfgmod.check_positive(cfg, "reference_amplitude")
+        self.reference_amplitude = _amplitudes(cfg["reference_amplitude"])
         fr = cfg["reference_freq"]
         if (not isinstance(fr, (tuple, list)) or len(fr) != 2
                 or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in fr)
@@ -406,6 +430,24 @@ def hold_still_policy(env: BallOnPlate):
         lo = obs[..., 3 * n:4 * n] * lim.acc_max
         hi = obs[..., 4 * n:5 * n] * lim.acc_max
         return jnp.clip(js.acceleration_to_action(jnp.zeros_like(lo), lo, hi), -1.0, 1.0)
+
+    return policy
+
+
+# Joints 1 and 7 turn the plate without tilting it (module docstring).
+TURNING_JOINTS = (0, 6)
+
+
+def level_plate_policy(env: BallOnPlate):
+    """``policy(key, obs) -> action``: the reference on the turning joints 1 and 7
+    (:func:`no_adaptations_policy`'s action), the tilting joints held still
+    (:func:`hold_still_policy`'s): the plate stays level and turns with the
+    reference. Where this succeeds, balancing needs no tilt."""
+    follow, hold = no_adaptations_policy(env), hold_still_policy(env)
+    turning = np.isin(np.arange(N_ARM), TURNING_JOINTS)
+
+    def policy(key, obs):
+        return jnp.where(turning, follow(key, obs), hold(key, obs))
 
     return policy
 

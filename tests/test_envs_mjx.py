@@ -62,7 +62,9 @@ def test_physics_dt_is_validated():
     with pytest.raises(ValueError, match="physics_dt"):
         envs.make("velocity_max", backend="mjx", freq=7.0)
     for field, value in [("variant", "in_air"), ("reference_freq", (0.5, 0.1)),
-                         ("reference_amplitude", 2.0), ("backend", "kinematic")]:
+                         ("reference_amplitude", 2.0), ("reference_amplitude", (0.1, 0.2)),
+                         ("reference_amplitude", (0.1,) * 6 + (-0.1,)),
+                         ("backend", "kinematic")]:
         with pytest.raises(ValueError, match=field):
             envs.make("ball_on_plate", **{field: value})
     with pytest.raises(ValueError, match="variant"):
@@ -146,35 +148,38 @@ def test_ball_on_plate_no_adaptations(variant):
         assert (m["balancing_failed"].max(axis=0) <= m["ball_off"].max(axis=0)).all()
 
 
-# Holding still may pass at most this fraction of the default task's episodes
-# (where every joint's reference stays within the tolerance of the home pose:
-# about 0.5^7 = 0.8% with |A_j| uniform and the tolerance half the amplitude).
-HOLD_STILL_PASS_MAX = 0.02
+# Holding still may pass at most this fraction of the default task's episodes:
+# where joints 1 and 7 both stay within the tolerance, (0.1 / 0.4)^2 = 6.25%
+# (binomial std over 2000 episodes 0.5%).
+HOLD_STILL_PASS_MAX = 0.08
 
 
 def test_default_task_is_not_passed_by_holding_still():
     """Ball on plate's defaults: the arm held at the home pose (where the
     plate is level and the ball stays; benchmarks/bop_baselines.py measures
     it with the physics) breaks the tracking tolerance in almost every
-    episode, at the decision steps of 20 Hz and of 2.5 Hz alike. Until session
-    29 (amplitude 0.1 rad, tolerance 0.25 rad) it never did."""
+    episode, at the decision steps of 20 Hz and of 2.5 Hz alike, while the
+    tilting joints (2 to 6) never need to leave it. With the defaults before
+    session 29 (amplitude 0.1 rad everywhere, tolerance 0.25 rad) it never did."""
     cfg = default_config()
     keys = jax.random.split(jax.random.PRNGKey(29), 2000)
 
-    def hold_still_deviation(key, dt, seconds):
+    def hold_still_deviation(key, dt, seconds, amplitude):
         k_amp, k_freq, _ = jax.random.split(key, 3)  # as BallOnPlate.reset splits it
-        ref = sample_reference(k_amp, k_freq, cfg["reference_amplitude"],
-                               cfg["reference_freq"])
+        ref = sample_reference(k_amp, k_freq, amplitude, cfg["reference_freq"])
         t = jnp.arange(1, round(seconds / dt) + 1, dtype=jnp.float32) * dt
         pos = jax.vmap(lambda ti: reference_state(ref, ti)[0])(t)
-        return jnp.abs(pos - jnp.asarray(HOME_QPOS, jnp.float32)).max()
+        return jnp.abs(pos - jnp.asarray(HOME_QPOS, jnp.float32)).max(axis=0)  # per joint
+
+    def deviations(**episode):
+        return np.asarray(jax.vmap(functools.partial(hold_still_deviation, **episode))(keys))
 
     for dt, seconds in [(0.05, cfg["episode_seconds"]), (0.4, 6.0)]:
-        dev = np.asarray(jax.vmap(lambda k: hold_still_deviation(k, dt, seconds))(keys))
-        passed = np.mean(dev <= cfg["tracking_tolerance"])
-        assert passed <= HOLD_STILL_PASS_MAX, (dt, passed)
-        legacy = np.mean(dev * 0.1 / cfg["reference_amplitude"] <= 0.25)
-        assert legacy == 1.0
+        dev = deviations(dt=dt, seconds=seconds, amplitude=cfg["reference_amplitude"])
+        passed = np.mean(dev.max(axis=1) <= cfg["tracking_tolerance"])
+        assert 0.0 < passed <= HOLD_STILL_PASS_MAX, (dt, passed)
+        assert (dev[:, 1:6] <= cfg["tracking_tolerance"]).all()
+        assert (deviations(dt=dt, seconds=seconds, amplitude=0.1) <= 0.25).all()
 
 
 @pytest.mark.slow

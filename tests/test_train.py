@@ -309,9 +309,11 @@ def test_table3_has_trained_random_and_baseline_rows():
     assert len(base) == 1 and "| 0.1 / 0.25 | 5.0% / 4.7% | 95.0% | 0.0% |" in base[0]
     still = [r for r in rows if "hold still" in r]
     assert len(still) == 1 and "| 0.1 / 0.25 | 1.0% / - | 0.0% | 99.0% |" in still[0]
-    resolved = {**ev, "env_resolved": {"reference_amplitude": 0.2, "tracking_tolerance": 0.1}}
+    resolved = {**ev, "env_resolved": {"reference_amplitude": [0.4, 0.1, 0.1, 0.1, 0.1, 0.1, 0.4],
+                                       "tracking_tolerance": 0.1}}
     trained = [r for r in tables([resolved]).splitlines() if r.startswith("| bop (10 episodes) |")]
-    assert len(trained) == 1 and "| 0.2 / 0.1 | 90.0% / 98.5% |" in trained[0]
+    assert len(trained) == 1
+    assert "| 0.4, 0.1, 0.1, 0.1, 0.1, 0.1, 0.4 / 0.1 | 90.0% / 98.5% |" in trained[0]
 
 
 def test_first_reaching_line_only_in_safe_mode():
