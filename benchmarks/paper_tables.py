@@ -125,6 +125,10 @@ def tables(evals: list[dict]) -> str:
           "| optimal (ours, computed / paper) | trajectories to converge (ours / paper) "
           "| card | train wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
     t3 = ["## Table III: ball on plate", "",
+          "Task `0.1 / 0.25` is the one before session 29: holding still passes it in every "
+          "episode (`benchmarks/results/bop_baselines_cpu.md`), so those rows' success rates do "
+          "not show balancing. The task since (the first numbers: reference amplitude per joint) "
+          "fails holding still, following the reference and holding the plate level.", "",
           "| run | variant | freq | task: amplitude / tolerance (rad) | success (ours / paper) "
           "| balancing error | tracking error | card | train wall-clock (s) |",
           "|---|---|---|---|---|---|---|---|---|"]
@@ -170,7 +174,7 @@ def tables(evals: list[dict]) -> str:
                               f"{_p(base.get('tracking_error_rate'))} | - | - |")
     out = []
     for table in (t1, t2, t3):
-        if len(table) > 4:
+        if sum(row.startswith("| ") for row in table) > 1:  # a row besides the header
             out += table + [""]
     return "\n".join(out)
 
