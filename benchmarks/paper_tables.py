@@ -126,9 +126,11 @@ def tables(evals: list[dict]) -> str:
           "| card | train wall-clock (s) |", "|---|---|---|---|---|---|---|---|"]
     t3 = ["## Table III: ball on plate", "",
           "Task `0.1 / 0.25` is the one before session 29: holding still passes it in every "
-          "episode (`benchmarks/results/bop_baselines_cpu.md`), so those rows' success rates do "
-          "not show balancing. The task since (the first numbers: reference amplitude per joint) "
-          "fails holding still, following the reference and holding the plate level.", "",
+          "episode at 20 Hz, in place and on plate (`benchmarks/results/bop_baselines_cpu.md`), "
+          "so those rows' success rates do not show balancing. On the task since (the first "
+          "numbers: reference amplitude per joint) holding still passes 5.7% and following the "
+          "reference 0.0%; holding the plate level passes 15.0% in place but 87.6% on plate "
+          "(20 Hz, 1000 episodes each).", "",
           "| run | variant | freq | task: amplitude / tolerance (rad) | success (ours / paper) "
           "| balancing error | tracking error | card | train wall-clock (s) |",
           "|---|---|---|---|---|---|---|---|---|"]

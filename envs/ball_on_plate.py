@@ -31,8 +31,9 @@ policy-free baselines fail and leave room to balance (measured with
   hold those at the home pose and the plate level; but joint 1's motion
   carries the plate up to 0.24 m sideways (0.59 m x 0.4 rad), and on a level
   plate a rolling ball lags 5/7 of that (up to 0.17 m, more than the plate's
-  half side): it stays in place only where the policy tilts the plate to
-  carry it along.
+  half side). So keeping the plate level (:func:`level_plate_policy`) fails
+  "in place" in 85% of the episodes at 20 Hz, but "on plate" in only 12%:
+  that variant asks for little balancing beyond a level plate.
 
 Until session 29 every joint's amplitude was 0.1 rad and the tolerance
 0.25 rad: holding still succeeded in every episode, "in place" and "on
