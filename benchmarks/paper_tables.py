@@ -163,11 +163,12 @@ def tables(evals: list[dict]) -> str:
                       f"{_p(tr.get('success_rate'))} / {_p(paper)} | "
                       f"{_p(tr.get('balancing_error_rate'))} | "
                       f"{_p(tr.get('tracking_error_rate'))} | {_card(ev)} | {_wall(ev)} |")
-            # Baselines: the paper's (the reference followed, no policy), and
-            # holding still (a task it passes needs no balancing; not in the paper).
+            # Baselines: the paper's (the reference followed, no policy), holding
+            # still and holding the plate level (not in the paper: a task they
+            # pass needs no balancing).
             for key, label, theirs in (
                     ("no_adaptations", "no adaptations", PAPER_TABLE3.get((variant, None))),
-                    ("hold_still", "hold still", None)):
+                    ("hold_still", "hold still", None), ("level_plate", "level plate", None)):
                 base = ev.get(key)
                 if base:
                     t3.append(f"| {name}: {label} | {variant} | {freq:g} | {task} | "

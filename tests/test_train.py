@@ -296,12 +296,14 @@ def test_table3_has_trained_random_and_baseline_rows():
     ev = {"run": "runs/bop", "task": "ball_on_plate_on_plate", "env": {"freq": 20.0},
           "preset": "paper", "step": 5, "seed": 0, "episode_length": 100,
           "trained": summary(0.9, 0.1, 0.0), "random": summary(0.2, 0.7, 0.1),
-          "no_adaptations": summary(0.05, 0.95, 0.0), "hold_still": summary(0.01, 0.0, 0.99)}
+          "no_adaptations": summary(0.05, 0.95, 0.0), "hold_still": summary(0.01, 0.0, 0.99),
+          "level_plate": summary(0.3, 0.7, 0.0)}
     md = markdown(ev)
     assert "| trained | 90.0% | 10.0% | 0.0% |" in md
     assert "| random | 20.0% | 70.0% | 10.0% |" in md
     assert "| no adaptations | 5.0% | 95.0% | 0.0% |" in md
     assert "| hold still | 1.0% | 0.0% | 99.0% |" in md
+    assert "| level plate | 30.0% | 70.0% | 0.0% |" in md
     rows = tables([ev]).splitlines()
     base = [r for r in rows if "no adaptations" in r]
     # ours 5.0% beside the paper's 4.7% (on plate, no adaptations); the task
@@ -309,6 +311,8 @@ def test_table3_has_trained_random_and_baseline_rows():
     assert len(base) == 1 and "| 0.1 / 0.25 | 5.0% / 4.7% | 95.0% | 0.0% |" in base[0]
     still = [r for r in rows if "hold still" in r]
     assert len(still) == 1 and "| 0.1 / 0.25 | 1.0% / - | 0.0% | 99.0% |" in still[0]
+    level = [r for r in rows if "level plate" in r]
+    assert len(level) == 1 and "| 30.0% / - | 70.0% | 0.0% |" in level[0]
     resolved = {**ev, "env_resolved": {"reference_amplitude": [0.4, 0.1, 0.1, 0.1, 0.1, 0.1, 0.4],
                                        "tracking_tolerance": 0.1}}
     trained = [r for r in tables([resolved]).splitlines() if r.startswith("| bop (10 episodes) |")]

@@ -22,7 +22,8 @@ Writes ``RUN/evaluation.json`` and ``RUN/evaluation.md`` with
   (the reference followed, the ball ignored:
   :func:`envs.ball_on_plate.no_adaptations_policy`), and holding still
   (:func:`envs.ball_on_plate.hold_still_policy`: a task this passes needs
-  no balancing).
+  no balancing) and holding the plate level while turning with the reference
+  (:func:`envs.ball_on_plate.level_plate_policy`).
 
 ``env_resolved`` in the result is the environment's whole config, defaults
 included (``env`` holds the run's overrides only): what was evaluated even
@@ -395,10 +396,15 @@ def evaluate(run: str | pathlib.Path, episodes: int = 1000, seed: int = 0,
     if references:
         policies["random"] = random_policy(env.action_size)
         if config.task.startswith("ball_on_plate"):
-            from envs.ball_on_plate import hold_still_policy, no_adaptations_policy
+            from envs.ball_on_plate import (
+                hold_still_policy,
+                level_plate_policy,
+                no_adaptations_policy,
+            )
 
             policies["no_adaptations"] = no_adaptations_policy(env)
             policies["hold_still"] = hold_still_policy(env)
+            policies["level_plate"] = level_plate_policy(env)
     for name, values in zip(policies, episode_metrics_of(env, list(policies.values()),
                                                           episodes, seed)):
         result[name] = _summaries(values)
@@ -479,7 +485,7 @@ def markdown(r: dict[str, Any]) -> str:
         names = ["success", *TABLE3_METRICS]
         lines += ["## Table III", "", "| policy | " + " | ".join(names) + " |",
                   "|---|" + "---|" * len(names)]
-        for key in ("trained", "random", "no_adaptations", "hold_still"):
+        for key in ("trained", "random", "no_adaptations", "hold_still", "level_plate"):
             if key in r and "success_rate" in r[key]:
                 lines.append(f"| {key.replace('_', ' ')} | "
                              + " | ".join(_pct(r[key][f"{n}_rate"]) for n in names) + " |")
