@@ -18,9 +18,9 @@ roll it, so following the reference exactly lets the ball roll (the
 ``no_adaptations`` baseline, :func:`no_adaptations_policy`); joints 1 and 7
 turn it without tilting it (1 about the base, carrying the plate sideways).
 
-The defaults (``REFERENCE_AMPLITUDE``, ``TRACKING_TOLERANCE``) make both
-policy-free baselines fail and leave room to balance (measured with
-``benchmarks/bop_baselines.py``):
+The defaults (``REFERENCE_AMPLITUDE``, ``TRACKING_TOLERANCE``) make the
+policy-free baselines fail, "in place" at least, and leave room to balance
+(measured with ``benchmarks/bop_baselines.py``):
 
 * following the reference lets the ball roll off;
 * holding still at the home pose (:func:`hold_still_policy`) keeps the plate
@@ -36,8 +36,8 @@ policy-free baselines fail and leave room to balance (measured with
   that variant asks for little balancing beyond a level plate.
 
 Until session 29 every joint's amplitude was 0.1 rad and the tolerance
-0.25 rad: holding still succeeded in every episode, "in place" and "on
-plate" alike, so a success rate said nothing of balancing.
+0.25 rad: holding still succeeded in every episode at 20 Hz, "in place" and
+"on plate" alike, so a success rate said nothing of balancing.
 
 Episode criteria (Table III), checked at every decision step:
 
@@ -419,9 +419,10 @@ def hold_still_policy(env: BallOnPlate):
 
     The action that maps onto acceleration 0 (clipped into ``[-1, 1]``). From
     the rest state at reset the arm then stays at the home pose with the
-    plate level, so the ball stays where it is; the episode fails only on
-    the tracking tolerance. A task where this succeeds does not need any
-    balancing (see the module docstring).
+    plate level, so the ball stays about where it is (it drifts by up to
+    5 cm in 6 s on the held plate); the episode fails on the tracking
+    tolerance. A task where this succeeds does not need any balancing (see
+    the module docstring).
     """
     lim = env.limits
     n = N_ARM
