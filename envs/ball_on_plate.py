@@ -419,8 +419,8 @@ def hold_still_policy(env: BallOnPlate):
 
     The action that maps onto acceleration 0 (clipped into ``[-1, 1]``). From
     the rest state at reset the arm then stays at the home pose with the
-    plate level, so the ball stays about where it is (it drifts by up to
-    5 cm in 6 s on the held plate); the episode fails on the tracking
+    plate level, so the ball stays about where it is (on the held plate
+    it drifted 4.9 cm in 5 s at 20 Hz, 7.1 cm in 6 s at 2.5 Hz); the episode fails on the tracking
     tolerance. A task where this succeeds does not need any balancing (see
     the module docstring).
     """
