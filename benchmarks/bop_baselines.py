@@ -104,8 +104,7 @@ def levelable_share(env, jac: np.ndarray, episodes: int = LEVELABLE_EPISODES) ->
     home = np.asarray(bop.HOME_QPOS)
     ok = 0
     for key in keys:
-        k_amp, k_freq, _ = jax.random.split(key, 3)  # as BallOnPlate.reset splits it
-        ref = bop.sample_reference(k_amp, k_freq, env.reference_amplitude, env.reference_freq)
+        ref = bop.sample_reference(key, env.reference_amplitude, env.reference_freq)
         dq = np.asarray(bop.reference_state(ref, t[:, None])[0], np.float64) - home
         need = np.abs(dq @ jac.T) - env.tracking_tolerance * np.abs(jac).sum(axis=1)
         ok += bool((need <= LEVEL_SLACK).all())

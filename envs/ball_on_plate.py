@@ -191,11 +191,16 @@ def _amplitudes(value) -> np.ndarray:
     return np.broadcast_to(np.asarray(values, np.float64), (N_ARM,)).copy()
 
 
-def sample_reference(k_amp: jax.Array, k_freq: jax.Array, amplitude,
-                     freq: tuple[float, float]) -> Reference:
-    """One episode's reference: ``A_j`` uniform in ``+-amplitude[j]`` (rad; one
-    number or 7), ``f_j`` uniform in ``freq`` (Hz), for the 7 joints (as
-    :meth:`BallOnPlate.reset` draws it)."""
+def _reset_keys(rng: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """A reset key split into its amplitude, frequency and ball-start keys."""
+    return tuple(jax.random.split(rng, 3))
+
+
+def sample_reference(rng: jax.Array, amplitude, freq: tuple[float, float]) -> Reference:
+    """The reference :meth:`BallOnPlate.reset` draws from reset key ``rng``:
+    ``A_j`` uniform in ``+-amplitude[j]`` (rad; one number or 7), ``f_j``
+    uniform in ``freq`` (Hz), for the 7 joints."""
+    k_amp, k_freq, _ = _reset_keys(rng)
     amp = jax.random.uniform(k_amp, (N_ARM,), jnp.float32, -1.0, 1.0)
     amp = amp * jnp.asarray(amplitude, jnp.float32)
     f = jax.random.uniform(k_freq, (N_ARM,), jnp.float32, *freq)
@@ -286,8 +291,8 @@ class BallOnPlate(Env):
         return self.solver.unroll
 
     def reset(self, rng: jax.Array) -> State:
-        k_amp, k_freq, k_ball = jax.random.split(rng, 3)
-        ref = sample_reference(k_amp, k_freq, self.reference_amplitude, self.reference_freq)
+        ref = sample_reference(rng, self.reference_amplitude, self.reference_freq)
+        k_ball = _reset_keys(rng)[2]
         setpoint = rest_state(jnp.asarray(HOME_QPOS, jnp.float32))
         data = self.sim.init(setpoint.pos)
         start = jax.random.uniform(k_ball, (2,), jnp.float32, -1.0, 1.0) * self.ball_start_offset
@@ -385,6 +390,14 @@ class BallOnPlate(Env):
         ]).astype(jnp.float32)
 
 
+def _action_for(lim, obs: jnp.ndarray, acc: jnp.ndarray) -> jnp.ndarray:
+    """The action (clipped into ``[-1, 1]``) that maps onto setpoint ``acc``
+    (rad/s^2, ``(..., 7)``) over the range in observation ``obs``."""
+    lo = obs[..., 3 * N_ARM:4 * N_ARM] * lim.acc_max
+    hi = obs[..., 4 * N_ARM:5 * N_ARM] * lim.acc_max
+    return jnp.clip(js.acceleration_to_action(acc, lo, hi), -1.0, 1.0)
+
+
 def no_adaptations_policy(env: BallOnPlate):
     """``policy(key, obs) -> action``: follow the reference only (Table III's baseline).
 
@@ -403,13 +416,11 @@ def no_adaptations_policy(env: BallOnPlate):
         del key
         q = denorm(obs[..., 0:n], lim.pos_min, lim.pos_max)
         v = denorm(obs[..., n:2 * n], lim.vel_min, lim.vel_max)
-        lo = obs[..., 3 * n:4 * n] * lim.acc_max
-        hi = obs[..., 4 * n:5 * n] * lim.acc_max
         q_ref = denorm(obs[..., 5 * n:6 * n], lim.pos_min, lim.pos_max)
         v_ref = denorm(obs[..., 6 * n:7 * n], lim.vel_min, lim.vel_max)
         a_next = denorm(obs[..., 10 * n:11 * n], lim.acc_min, lim.acc_max)
         target = a_next + w * w * (q_ref - q) + 2.0 * w * (v_ref - v)
-        return jnp.clip(js.acceleration_to_action(target, lo, hi), -1.0, 1.0)
+        return _action_for(lim, obs, target)
 
     return policy
 
@@ -419,19 +430,16 @@ def hold_still_policy(env: BallOnPlate):
 
     The action that maps onto acceleration 0 (clipped into ``[-1, 1]``). From
     the rest state at reset the arm then stays at the home pose with the
-    plate level, so the ball stays about where it is (on the held plate
-    it drifted 4.9 cm in 5 s at 20 Hz, 7.1 cm in 6 s at 2.5 Hz); the episode fails on the tracking
-    tolerance. A task where this succeeds does not need any balancing (see
-    the module docstring).
+    plate level, so the ball stays about where it is (on the held plate it
+    drifted 4.9 cm in 5 s at 20 Hz, 7.1 cm in 6 s at 2.5 Hz); the episode
+    fails on the tracking tolerance. A task where this succeeds does not need
+    any balancing (see the module docstring).
     """
     lim = env.limits
-    n = N_ARM
 
     def policy(key, obs):
         del key
-        lo = obs[..., 3 * n:4 * n] * lim.acc_max
-        hi = obs[..., 4 * n:5 * n] * lim.acc_max
-        return jnp.clip(js.acceleration_to_action(jnp.zeros_like(lo), lo, hi), -1.0, 1.0)
+        return _action_for(lim, obs, jnp.zeros(obs.shape[:-1] + (N_ARM,), obs.dtype))
 
     return policy
 

@@ -165,8 +165,7 @@ def test_default_task_is_not_passed_by_holding_still():
     keys = jax.random.split(jax.random.PRNGKey(29), 2000)
 
     def hold_still_deviation(key, dt, seconds, amplitude):
-        k_amp, k_freq, _ = jax.random.split(key, 3)  # as BallOnPlate.reset splits it
-        ref = sample_reference(k_amp, k_freq, amplitude, cfg["reference_freq"])
+        ref = sample_reference(key, amplitude, cfg["reference_freq"])
         t = jnp.arange(1, round(seconds / dt) + 1, dtype=jnp.float32) * dt
         pos = jax.vmap(lambda ti: reference_state(ref, ti)[0])(t)
         return jnp.abs(pos - jnp.asarray(HOME_QPOS, jnp.float32)).max(axis=0)  # per joint
