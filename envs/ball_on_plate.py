@@ -95,9 +95,13 @@ from envs.velocity_max import reward as shaped_reward
 
 __all__ = ["BallOnPlate", "default_config", "episode_outcome", "no_adaptations_policy",
            "hold_still_policy", "level_plate_policy", "sample_reference", "reference_state",
-           "HOME_QPOS", "TURNING_JOINTS", "VARIANTS"]
+           "HOME_QPOS", "PRIORS", "TURNING_JOINTS", "VARIANTS"]
 
 VARIANTS = ("in_place", "on_plate")
+# Config ``prior``: the baseline policy a "prior_residual" policy adapts
+# (BallOnPlate.prior_action): following the reference (no_adaptations_policy)
+# or keeping the plate level (level_plate_policy).
+PRIORS = ("reference", "level_plate")
 # Plate level (pitch q2 - q4 + q6 = 0; joint 4 turns about -y), elbow up, in front.
 HOME_QPOS = (0.0, 0.5, 0.0, -1.2, 0.0, -1.7, 0.0)
 PLATE_HALF = 0.15      # m, half the side of the square plate
@@ -151,7 +155,8 @@ def default_config() -> dict[str, Any]:
     ``reference_amplitude`` (rad, one number or 7), ``reference_freq`` (Hz, ``(lo, hi)``),
     ``tracking_tolerance`` (rad), ``in_place_tolerance`` (m),
     ``ball_start_offset`` (m, the ball starts uniform in ``+-offset`` around
-    the centre).
+    the centre); ``prior`` in ``PRIORS``, the baseline that
+    :meth:`BallOnPlate.prior_action` gives a ``"prior_residual"`` policy.
     """
     return {
         "variant": "in_place",
@@ -169,6 +174,7 @@ def default_config() -> dict[str, Any]:
         "tracking_tolerance": TRACKING_TOLERANCE,
         "in_place_tolerance": 0.05,
         "ball_start_offset": 0.0,
+        "prior": "reference",
     }
 
 
@@ -235,6 +241,7 @@ class BallOnPlate(Env):
     def __init__(self, **overrides):
         cfg = cfgmod.merge("ball_on_plate", default_config(), overrides)
         self.variant = cfgmod.check_choice(cfg, "variant", VARIANTS)
+        self.prior = cfgmod.check_choice(cfg, "prior", PRIORS)
         self.freq = cfgmod.check_positive(cfg, "freq")
         self.dt = 1.0 / self.freq
         self.episode_length = cfgmod.whole_ratio(cfgmod.check_positive(cfg, "episode_seconds"),
@@ -359,11 +366,14 @@ class BallOnPlate(Env):
                              done=jnp.maximum(state.done, failed), metrics=metrics, info=info)
 
     def prior_action(self, obs: jnp.ndarray) -> jnp.ndarray:
-        """The reference-following action of :func:`no_adaptations_policy`, ``(..., 7)``.
+        """The baseline's action named by config ``prior``, ``(..., 7)`` in [-1, 1]:
+        :func:`no_adaptations_policy`'s (``"reference"``) or
+        :func:`level_plate_policy`'s (``"level_plate"``).
 
         The prior of a ``"prior_residual"`` policy (:mod:`train.networks`).
         """
-        return no_adaptations_policy(self)(None, obs)
+        make = level_plate_policy if self.prior == "level_plate" else no_adaptations_policy
+        return make(self)(None, obs)
 
     # -- helpers --------------------------------------------------------------
     def _ball_on_plate(self, data):

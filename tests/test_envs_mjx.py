@@ -20,7 +20,10 @@ import jaxsafe as js
 from envs.ball_on_plate import (
     HOME_QPOS,
     default_config,
+    TURNING_JOINTS,
     episode_outcome,
+    hold_still_policy,
+    level_plate_policy,
     no_adaptations_policy,
     reference_state,
     sample_reference,
@@ -64,11 +67,29 @@ def test_physics_dt_is_validated():
     for field, value in [("variant", "in_air"), ("reference_freq", (0.5, 0.1)),
                          ("reference_amplitude", 2.0), ("reference_amplitude", (0.1, 0.2)),
                          ("reference_amplitude", (0.1,) * 6 + (-0.1,)),
-                         ("backend", "kinematic")]:
+                         ("backend", "kinematic"), ("prior", "hold_still")]:
         with pytest.raises(ValueError, match=field):
             envs.make("ball_on_plate", **{field: value})
     with pytest.raises(ValueError, match="variant"):
         envs.make("ball_on_plate_in_place", variant="on_plate")
+
+
+def test_ball_on_plate_prior_is_the_configured_baseline():
+    """Config ``prior``: the prior action of a "prior_residual" policy is the
+    reference follower by default, the level-plate baseline on request (its
+    turning joints follow, its tilting joints hold still)."""
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (16, 82), jnp.float32, -1.0, 1.0)
+    default, level = envs.make("ball_on_plate"), envs.make("ball_on_plate", prior="level_plate")
+    follow = np.asarray(no_adaptations_policy(default)(None, obs))
+    hold = np.asarray(hold_still_policy(default)(None, obs))
+    np.testing.assert_array_equal(np.asarray(default.prior_action(obs)), follow)
+    prior = np.asarray(level.prior_action(obs))
+    np.testing.assert_array_equal(prior, np.asarray(level_plate_policy(level)(None, obs)))
+    turning = list(TURNING_JOINTS)
+    tilting = [j for j in range(7) if j not in TURNING_JOINTS]
+    np.testing.assert_array_equal(prior[:, turning], follow[:, turning])
+    np.testing.assert_array_equal(prior[:, tilting], hold[:, tilting])
+    assert not np.array_equal(follow[:, tilting], hold[:, tilting])
 
 
 @functools.cache
