@@ -19,8 +19,8 @@ import envs
 import jaxsafe as js
 from envs.ball_on_plate import (
     HOME_QPOS,
-    default_config,
     TURNING_JOINTS,
+    default_config,
     episode_outcome,
     hold_still_policy,
     level_plate_policy,
