@@ -408,19 +408,31 @@ def _action_for(lim, obs: jnp.ndarray, acc: jnp.ndarray) -> jnp.ndarray:
     return jnp.clip(js.acceleration_to_action(acc, lo, hi), -1.0, 1.0)
 
 
-def no_adaptations_policy(env: BallOnPlate):
-    """``policy(key, obs) -> action``: follow the reference only (Table III's baseline).
+# Joints 1 and 7 turn the plate without tilting it (module docstring).
+TURNING_JOINTS = (0, 6)
+# The baselines' PD feedback gain (rad/s): w = min(FEEDBACK_OMEGA, FEEDBACK_STEP_FRACTION / dt)
+# keeps the discrete feedback well damped at any frequency (w dt <= 0.5); at 20 Hz
+# and above w = 10 rad/s, a 0.1 s time constant against the reference's periods
+# of 2.5 s and more.
+FEEDBACK_OMEGA = 10.0
+FEEDBACK_STEP_FRACTION = 0.5
 
-    Decodes the observation: the next setpoint is the reference's acceleration
-    at the next decision step plus PD feedback on the current reference error,
-    ``a = a_ref(t + dt) + w^2 (q_ref - q) + 2 w (v_ref - v)``, with
-    ``w = min(10 rad/s, 0.5 / dt)`` (stable discrete feedback at any frequency),
-    mapped onto the action's range. The ball is ignored.
+
+def _pd_policy(env: BallOnPlate, held: np.ndarray):
+    """``policy(key, obs) -> action``: PD feedback toward a target, per joint.
+
+    Joint ``j`` tracks the reference (decoded from the observation) where
+    ``held[j]`` is False and the home pose at rest where it is True: the next
+    setpoint is ``a = a_t + w^2 (q_t - q) + 2 w (v_t - v)`` with target
+    ``(q_t, v_t, a_t)`` the reference at the next decision step's acceleration
+    and now's position and velocity, or ``(HOME_QPOS, 0, 0)``;
+    ``w = min(FEEDBACK_OMEGA, FEEDBACK_STEP_FRACTION / dt)``. Mapped onto the action's range.
     """
     lim = env.limits
-    w = min(10.0, 0.5 / env.dt)
+    w = min(FEEDBACK_OMEGA, FEEDBACK_STEP_FRACTION / env.dt)
     n = N_ARM
     denorm = lambda x, lo, hi: 0.5 * (x * (hi - lo) + hi + lo)
+    home = jnp.asarray(HOME_QPOS, jnp.float32)
 
     def policy(key, obs):
         del key
@@ -429,10 +441,22 @@ def no_adaptations_policy(env: BallOnPlate):
         q_ref = denorm(obs[..., 5 * n:6 * n], lim.pos_min, lim.pos_max)
         v_ref = denorm(obs[..., 6 * n:7 * n], lim.vel_min, lim.vel_max)
         a_next = denorm(obs[..., 10 * n:11 * n], lim.acc_min, lim.acc_max)
-        target = a_next + w * w * (q_ref - q) + 2.0 * w * (v_ref - v)
+        q_t = jnp.where(held, home, q_ref)
+        v_t, a_t = jnp.where(held, 0.0, v_ref), jnp.where(held, 0.0, a_next)
+        target = a_t + w * w * (q_t - q) + 2.0 * w * (v_t - v)
         return _action_for(lim, obs, target)
 
     return policy
+
+
+def no_adaptations_policy(env: BallOnPlate):
+    """``policy(key, obs) -> action``: follow the reference only (Table III's baseline).
+
+    :func:`_pd_policy` on every joint: the next setpoint is the reference's
+    acceleration at the next decision step plus PD feedback on the current
+    reference error. The ball is ignored.
+    """
+    return _pd_policy(env, np.zeros(N_ARM, bool))
 
 
 def hold_still_policy(env: BallOnPlate):
@@ -454,22 +478,20 @@ def hold_still_policy(env: BallOnPlate):
     return policy
 
 
-# Joints 1 and 7 turn the plate without tilting it (module docstring).
-TURNING_JOINTS = (0, 6)
-
-
 def level_plate_policy(env: BallOnPlate):
-    """``policy(key, obs) -> action``: the reference on the turning joints 1 and 7
-    (:func:`no_adaptations_policy`'s action), the tilting joints held still
-    (:func:`hold_still_policy`'s): the plate stays level and turns with the
-    reference. Where this succeeds, balancing needs no tilt."""
-    follow, hold = no_adaptations_policy(env), hold_still_policy(env)
-    turning = np.isin(np.arange(N_ARM), TURNING_JOINTS)
+    """``policy(key, obs) -> action``: :func:`_pd_policy` following the reference
+    on the turning joints 1 and 7 and holding the tilting joints at the home
+    pose: the plate stays level and turns with the reference. Where this
+    succeeds, balancing needs no tilt.
 
-    def policy(key, obs):
-        return jnp.where(turning, follow(key, obs), hold(key, obs))
-
-    return policy
+    From the rest state at reset its tilting joints' setpoints are those of
+    :func:`hold_still_policy` (the PD target is where they are); unlike
+    holding still, the feedback brings them back after any other action, so
+    the policy is a stable prior for a ``"prior_residual"`` policy (config
+    ``prior``): one that only holds the acceleration at 0 lets a perturbed
+    joint drift on at its velocity.
+    """
+    return _pd_policy(env, ~np.isin(np.arange(N_ARM), TURNING_JOINTS))
 
 
 def episode_outcome(metrics: dict) -> dict:

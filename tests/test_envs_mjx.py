@@ -30,6 +30,7 @@ from envs.ball_on_plate import (
 )
 from envs.base import IIWA7_XML, ArmSimulator
 from envs.rollout import episodes
+from envs.setpoints import normalized
 
 # The arm's servos track random setpoints at 20 Hz to within this (rad); measured
 # 0.036 rad worst over 1000 episodes of 5 s (the slow test), 0.009 mean: the PD
@@ -76,20 +77,34 @@ def test_physics_dt_is_validated():
 
 def test_ball_on_plate_prior_is_the_configured_baseline():
     """Config ``prior``: the prior action of a "prior_residual" policy is the
-    reference follower by default, the level-plate baseline on request (its
-    turning joints follow, its tilting joints hold still)."""
-    obs = jax.random.uniform(jax.random.PRNGKey(3), (16, 82), jnp.float32, -1.0, 1.0)
+    reference follower by default, the level-plate baseline on request: its
+    turning joints follow the reference; its tilting joints hold still at the
+    home pose and are pushed back there once they move."""
+    n = 7
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (16, 82), jnp.float32, -0.5, 0.5)
+    obs = obs.at[:, 3 * n:4 * n].set(-1.0).at[:, 4 * n:5 * n].set(1.0)  # range +-acc_max
     default, level = envs.make("ball_on_plate"), envs.make("ball_on_plate", prior="level_plate")
-    follow = np.asarray(no_adaptations_policy(default)(None, obs))
-    hold = np.asarray(hold_still_policy(default)(None, obs))
-    np.testing.assert_array_equal(np.asarray(default.prior_action(obs)), follow)
-    prior = np.asarray(level.prior_action(obs))
-    np.testing.assert_array_equal(prior, np.asarray(level_plate_policy(level)(None, obs)))
+    follow = no_adaptations_policy(default)
+    hold = hold_still_policy(default)
+    np.testing.assert_array_equal(np.asarray(default.prior_action(obs)),
+                                  np.asarray(follow(None, obs)))
+    np.testing.assert_array_equal(np.asarray(level.prior_action(obs)),
+                                  np.asarray(level_plate_policy(level)(None, obs)))
     turning = list(TURNING_JOINTS)
-    tilting = [j for j in range(7) if j not in TURNING_JOINTS]
-    np.testing.assert_array_equal(prior[:, turning], follow[:, turning])
-    np.testing.assert_array_equal(prior[:, tilting], hold[:, tilting])
-    assert not np.array_equal(follow[:, tilting], hold[:, tilting])
+    tilting = [j for j in range(n) if j not in TURNING_JOINTS]
+    np.testing.assert_array_equal(np.asarray(level.prior_action(obs))[:, turning],
+                                  np.asarray(follow(None, obs))[:, turning])
+    # Tilting joints at rest at the home pose: held still (action 0 here, up to
+    # the rounding of the observation's normalization) ...
+    lim = level.limits
+    home = np.asarray(normalized(jnp.asarray(HOME_QPOS, jnp.float32), lim.pos_min, lim.pos_max))
+    at_home = obs.at[:, tilting].set(home[tilting]).at[:, [n + j for j in tilting]].set(0.0)
+    np.testing.assert_allclose(np.asarray(level.prior_action(at_home))[:, tilting],
+                               np.asarray(hold(None, at_home))[:, tilting], atol=1e-5)
+    # ... and moving away from it: braked (hold still would keep the velocity).
+    moving = at_home.at[:, [n + j for j in tilting]].set(0.1)
+    assert (np.asarray(level.prior_action(moving))[:, tilting] < -1e-3).all()
+    np.testing.assert_allclose(np.asarray(hold(None, moving))[:, tilting], 0.0, atol=1e-6)
 
 
 @functools.cache
