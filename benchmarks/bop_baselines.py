@@ -1,7 +1,8 @@
 """Ball on plate's policy-free baselines, per task: does a success need balancing?
 
 ``python benchmarks/bop_baselines.py [--episodes 1000] [--freqs 20,2.5]
-[--tasks default,before_s29] [--variants in_place,on_plate] [--tag cpu]``
+[--tasks default,before_s29] [--variants in_place,on_plate] [--noise 0.003,0.01]
+[--tag cpu]``
 
 For every variant, frequency and task (``default``: the environment's
 defaults; ``before_s29``: reference amplitude 0.1 rad on every joint and a
@@ -13,7 +14,13 @@ tracking tolerance of 0.25 rad, the defaults until session 29),
 * ``hold still`` (:func:`envs.ball_on_plate.hold_still_policy`): the arm kept
   at the home pose, where the plate is level;
 * ``level plate`` (:func:`envs.ball_on_plate.level_plate_policy`): the
-  reference on the turning joints 1 and 7, the tilting joints held still.
+  reference on the turning joints 1 and 7, the tilting joints held at the
+  home pose;
+* with ``--noise``, ``level plate, noise s`` for each std ``s``: the level
+  plate's action perturbed as a tanh-normal policy explores around it
+  (``tanh(atanh(a) + s n)``, ``n`` standard normal per joint and step): what a
+  ``"prior_residual"`` policy with that level-plate prior and std ``s``
+  (config ``prior``, preset ``prior_noise_std``) collects before it learns.
 
 A task in which one of these succeeds does not test balancing: a trained
 policy's success rate there says nothing. Also printed, without physics:
@@ -41,6 +48,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 from throughput import machine  # noqa: E402
 
 jax.config.update("jax_enable_x64", False)  # environments run in float32
@@ -51,6 +59,7 @@ import numpy as np  # noqa: E402
 import envs  # noqa: E402
 from envs import ball_on_plate as bop  # noqa: E402
 from train.evaluate import episode_metrics_of  # noqa: E402
+from train.networks import PRIOR_CLIP  # noqa: E402
 
 RESULTS = HERE / "results"
 POLICIES = {"no adaptations": bop.no_adaptations_policy, "hold still": bop.hold_still_policy,
@@ -64,6 +73,18 @@ TILT_JACOBIAN_STEP = 1e-6
 # about 1e-8 rad, and 1e-6 rad of tilt moves a ball by under 1e-5 m in 5 s.
 LEVEL_SLACK = 1e-6
 LEVELABLE_EPISODES = 2000  # references drawn for the levelable share (std <= 1.1%)
+
+
+def noisy(policy, std: float):
+    """``policy`` explored as a tanh-normal policy of std ``std`` around it
+    (before the squash; the action clipped into ``+-PRIOR_CLIP`` first, as
+    the prior_residual policy does)."""
+
+    def explore(key, obs):
+        a = jnp.clip(policy(key, obs), -PRIOR_CLIP, PRIOR_CLIP)
+        return jnp.tanh(jnp.arctanh(a) + std * jax.random.normal(key, a.shape, a.dtype))
+
+    return explore
 
 
 def episode_seconds(freq: float) -> float:
@@ -111,15 +132,18 @@ def levelable_share(env, jac: np.ndarray, episodes: int = LEVELABLE_EPISODES) ->
     return ok / episodes
 
 
-def outcomes(variant: str, freq: float, task: dict, episodes: int,
+def outcomes(variant: str, freq: float, task: dict, episodes: int, noise: tuple[float, ...] = (),
              seed: int = 0) -> tuple[dict[str, dict], object]:
-    """Per baseline: Table III's rates and the largest reference deviation (rad);
-    and the environment."""
+    """Per baseline (and noisy level plate, one per std in ``noise``): Table
+    III's rates and the largest reference deviation (rad); and the environment."""
     env = envs.make("ball_on_plate", variant=variant, freq=freq,
                     episode_seconds=episode_seconds(freq), **task)
-    values = episode_metrics_of(env, [make(env) for make in POLICIES.values()], episodes, seed)
+    policies = {name: make(env) for name, make in POLICIES.items()}
+    for std in noise:
+        policies[f"level plate, noise {std:g}"] = noisy(policies["level plate"], std)
+    values = episode_metrics_of(env, list(policies.values()), episodes, seed)
     out = {}
-    for name, v in zip(POLICIES, values):
+    for name, v in zip(policies, values):
         # episode_outcome reads (steps, episodes); an episode's worst step decides.
         rates = bop.episode_outcome({"tracking_failed": v["tracking_failed_max"][None],
                                      "balancing_failed": v["balancing_failed_max"][None]})
@@ -135,8 +159,12 @@ def main(argv=None) -> int:
     p.add_argument("--freqs", default="20,2.5")
     p.add_argument("--tasks", default="default,before_s29", help=f"of {sorted(TASKS)}")
     p.add_argument("--variants", default="in_place,on_plate")
+    p.add_argument("--noise", default="", help="stds of a noisy level plate, e.g. 0.003,0.01")
     p.add_argument("--tag", default="cpu")
     args = p.parse_args(argv)
+    noise = tuple(float(x) for x in args.noise.split(",") if x)
+    if any(not np.isfinite(x) or x <= 0 for x in noise):
+        p.error(f"--noise: stds must be finite and > 0, got {args.noise!r}")
     tasks = args.tasks.split(",")
     unknown = sorted(set(tasks) - set(TASKS))
     if unknown:
@@ -152,7 +180,7 @@ def main(argv=None) -> int:
         for freq in (float(f) for f in args.freqs.split(",")):
             for task in tasks:
                 t0 = time.time()
-                result, env = outcomes(variant, freq, TASKS[task], args.episodes)
+                result, env = outcomes(variant, freq, TASKS[task], args.episodes, noise)
                 wall = time.time() - t0
                 share = levelable_share(env, jac)
                 amp = ", ".join(f"{a:g}" for a in np.unique(env.reference_amplitude))
@@ -179,7 +207,7 @@ def main(argv=None) -> int:
         f"# Ball on plate: policy-free baselines ({args.episodes} episodes each, safe mode)\n\n"
         f"Machine: {info}. Command: `python benchmarks/bop_baselines.py "
         f"{' '.join(argv if argv is not None else sys.argv[1:])}`.\n\n"
-        "Seconds: the wall-clock of a task's three baselines together, compilation included. "
+        "Seconds: the wall-clock of a task's baselines together, compilation included. "
         "Amplitudes: the distinct values over the 7 joints (default: 0.4 on joints 1 and 7, "
         "0.1 on 2 to 6).\n\n"
         + "\n".join(lines) + "\n")
