@@ -107,6 +107,9 @@ def _card(ev: dict) -> str:
         card += f", policy of {pathlib.Path(ev['trained_by']).name}"
     if ev.get("init_from"):
         card += f", warm start from {run_folder(ev['init_from']).name}"
+    prior = (ev.get("env_resolved") or {}).get("prior", "reference")
+    if prior != "reference":  # ball on plate: the baseline a prior_residual policy adapts
+        card += f", prior {prior.replace('_', ' ')}"
     return card
 
 
