@@ -424,9 +424,10 @@ def _pd_policy(env: BallOnPlate, held: np.ndarray):
     Joint ``j`` tracks the reference (decoded from the observation) where
     ``held[j]`` is False and the home pose at rest where it is True: the next
     setpoint is ``a = a_t + w^2 (q_t - q) + 2 w (v_t - v)`` with target
-    ``(q_t, v_t, a_t)`` the reference at the next decision step's acceleration
-    and now's position and velocity, or ``(HOME_QPOS, 0, 0)``;
-    ``w = min(FEEDBACK_OMEGA, FEEDBACK_STEP_FRACTION / dt)``. Mapped onto the action's range.
+    ``(q_t, v_t)`` the reference's position and velocity now and ``a_t`` its
+    acceleration at the next decision step, or ``(HOME_QPOS, 0, 0)`` where
+    held; ``w = min(FEEDBACK_OMEGA, FEEDBACK_STEP_FRACTION / dt)``. Mapped onto
+    the action's range.
     """
     lim = env.limits
     w = min(FEEDBACK_OMEGA, FEEDBACK_STEP_FRACTION / env.dt)
@@ -487,9 +488,12 @@ def level_plate_policy(env: BallOnPlate):
     From the rest state at reset its tilting joints' setpoints are those of
     :func:`hold_still_policy` (the PD target is where they are); unlike
     holding still, the feedback brings them back after any other action, so
-    the policy is a stable prior for a ``"prior_residual"`` policy (config
-    ``prior``): one that only holds the acceleration at 0 lets a perturbed
-    joint drift on at its velocity.
+    as the prior of a ``"prior_residual"`` policy (config ``prior``) a
+    residual's push on a joint decays instead of drifting on at the velocity
+    it gave. The ball is another matter: it rolls on any tilt, and at 2.5 Hz
+    exploration noise of std 0.001 around this policy already cuts its
+    success "on plate" from 76.9% to 25.6%
+    (``benchmarks/results/bop_baselines_cpu_noise_2p5.md``).
     """
     return _pd_policy(env, ~np.isin(np.arange(N_ARM), TURNING_JOINTS))
 
