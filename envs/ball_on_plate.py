@@ -278,6 +278,8 @@ class BallOnPlate(Env):
         self._ball_q = m.jnt_qposadr[m.joint("ball").id]
         self._ball_v = m.jnt_dofadr[m.joint("ball").id]
         self._plate_top = 2.0 * PLATE_THICK
+        priors = {"reference": no_adaptations_policy, "level_plate": level_plate_policy}
+        self._prior_policy = priors[self.prior](self)  # needs limits and dt, set above
 
     # -- brax Env interface ---------------------------------------------------
     @property
@@ -372,8 +374,7 @@ class BallOnPlate(Env):
 
         The prior of a ``"prior_residual"`` policy (:mod:`train.networks`).
         """
-        make = level_plate_policy if self.prior == "level_plate" else no_adaptations_policy
-        return make(self)(None, obs)
+        return self._prior_policy(None, obs)
 
     # -- helpers --------------------------------------------------------------
     def _ball_on_plate(self, data):

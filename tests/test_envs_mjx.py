@@ -28,7 +28,7 @@ from envs.ball_on_plate import (
     reference_state,
     sample_reference,
 )
-from envs.base import IIWA7_XML, ArmSimulator
+from envs.base import IIWA7_XML, N_ARM, ArmSimulator
 from envs.rollout import episodes
 from envs.setpoints import normalized
 
@@ -80,7 +80,7 @@ def test_ball_on_plate_prior_is_the_configured_baseline():
     reference follower by default, the level-plate baseline on request: its
     turning joints follow the reference; its tilting joints hold still at the
     home pose and are pushed back there once they move."""
-    n = 7
+    n = N_ARM
     obs = jax.random.uniform(jax.random.PRNGKey(3), (16, 82), jnp.float32, -0.5, 0.5)
     obs = obs.at[:, 3 * n:4 * n].set(-1.0).at[:, 4 * n:5 * n].set(1.0)  # range +-acc_max
     default, level = envs.make("ball_on_plate"), envs.make("ball_on_plate", prior="level_plate")
@@ -92,17 +92,18 @@ def test_ball_on_plate_prior_is_the_configured_baseline():
                                   np.asarray(level_plate_policy(level)(None, obs)))
     turning = list(TURNING_JOINTS)
     tilting = [j for j in range(n) if j not in TURNING_JOINTS]
+    tilting_vel = [n + j for j in tilting]  # their entries of the velocity block
     np.testing.assert_array_equal(np.asarray(level.prior_action(obs))[:, turning],
                                   np.asarray(follow(None, obs))[:, turning])
     # Tilting joints at rest at the home pose: held still (action 0 here, up to
     # the rounding of the observation's normalization) ...
     lim = level.limits
     home = np.asarray(normalized(jnp.asarray(HOME_QPOS, jnp.float32), lim.pos_min, lim.pos_max))
-    at_home = obs.at[:, tilting].set(home[tilting]).at[:, [n + j for j in tilting]].set(0.0)
+    at_home = obs.at[:, tilting].set(home[tilting]).at[:, tilting_vel].set(0.0)
     np.testing.assert_allclose(np.asarray(level.prior_action(at_home))[:, tilting],
                                np.asarray(hold(None, at_home))[:, tilting], atol=1e-5)
     # ... and moving away from it: braked (hold still would keep the velocity).
-    moving = at_home.at[:, [n + j for j in tilting]].set(0.1)
+    moving = at_home.at[:, tilting_vel].set(0.1)
     assert (np.asarray(level.prior_action(moving))[:, tilting] < -1e-3).all()
     np.testing.assert_allclose(np.asarray(hold(None, moving))[:, tilting], 0.0, atol=1e-6)
 
