@@ -10,7 +10,8 @@
 # Stages: core (throughput + 1e9 float32 joint-step safety campaign),
 # kernels (how the range compiles: kernels and speed per solver variant),
 # envs (environment throughput; bopenv: ball on plate alone), vm20 / vm240 (safe velocity maximization,
-# paper preset, trained and evaluated; vm240warm: 240 Hz from vm20's policy), soft / hard (the penalty
+# paper preset, trained and evaluated; vm240warm: 240 Hz from vm20's policy; vm20fast: the 20 Hz
+# goal's settings; vm240pj: a per-joint 20 Hz run, then 240 Hz from it), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), soft240 / hard240 (the same at 240 Hz),
 # vm:NAME:FREQ[:FROM] (a named safe velocity-max run, optionally warm-started
 # from run FROM), bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
@@ -84,6 +85,21 @@ for stage in "$@"; do
       wait_for_final vm20_safe 420
       train_eval vm240_warm 300 200 --task velocity_max --freq 240 --action-mode safe \
         --init-from runs/vm20_safe ;;
+    vm20fast)
+      # Issue 5's 20 Hz goal (0.90 within 5 minutes on one H100): the smoke
+      # preset (adaptive learning rate) with the per-joint policy and 30000
+      # trajectories (3.0M steps). Session 31: 0.906 and 0.903 over two seeds,
+      # 91 s and 95 s of training (rows s31_g20_sm30k*).
+      train_eval vm20_fast 330 240 --task velocity_max --freq 20 --action-mode safe \
+        --preset smoke --set policy_architecture=per_joint --trajectories 30000 ;;
+    vm240pj)
+      # 240 Hz warm-started from a per-joint paper-preset 20 Hz run trained in
+      # the same invocation (session 31: 0.916 with seed 0, 0.868 with seed 1;
+      # rows s31_g20_pj, s31_g240_pjw*).
+      pj=(--set policy_architecture=per_joint --set learning_rate_schedule=ADAPTIVE_KL)
+      train_eval vm20_pj 330 240 --task velocity_max --freq 20 --action-mode safe "${pj[@]}" \
+        && train_eval vm240_pjw 330 240 --task velocity_max --freq 240 --action-mode safe \
+          "${pj[@]}" --init-from runs/vm20_pj ;;
     vm:*)
       # vm:NAME:FREQ[:FROM] : safe velocity maximization in runs/NAME at FREQ Hz
       # (TRAIN_EXTRA may change the preset, e.g. "--preset smoke"); with FROM,
