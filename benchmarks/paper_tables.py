@@ -1,11 +1,13 @@
 """Our Tables I-III beside the paper's: ``python benchmarks/paper_tables.py [RUN ...]``.
 
 Reads ``evaluation.json`` (written by ``python -m train.evaluate RUN``) and
-``summary.json`` of every run folder given (default: every run under
-``--runs-dir runs``); with ``--evaluate`` it first evaluates runs that have
-none (``--episodes``, 1000 by default). An evaluation file given instead of
-a folder (``RUN/evaluation_TAG.json``, from ``train.evaluate --tag``) is read
-as it is, its row named with the tag. Writes
+``summary.json`` of every run folder given, then of those listed in
+``--runs-file`` (default: every run under ``--runs-dir runs``). The committed
+table is rebuilt by ``--runs-file benchmarks/results/paper_tables_runs.txt``
+(``tests/test_paper_tables.py`` checks). With ``--evaluate`` it first
+evaluates runs that have none (``--episodes``, 1000 by default). An
+evaluation file given instead of a folder (``RUN/evaluation_TAG.json``, from
+``train.evaluate --tag``) is read as it is, its row named with the tag. Writes
 ``benchmarks/results/paper_tables.md`` (and ``.json``): one row per run, our
 numbers next to the paper's (Kiemel & Kroeger, ICRA 2021, Tables I-III, as
 listed in ``../shared/FACTS.md``), with the card and the training wall-clock
@@ -185,12 +187,32 @@ def tables(evals: list[dict]) -> str:
     return "\n".join(out)
 
 
+def read_runs_file(path: str | pathlib.Path) -> list[pathlib.Path]:
+    """The run folders and evaluation files listed in ``path``, one per line,
+    relative to the repository root (blank lines and ``#`` comments skipped).
+    ``ValueError`` naming the file and line of an entry that does not exist."""
+    path = pathlib.Path(path)
+    runs = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        entry = line.split("#", 1)[0].strip()
+        if not entry:
+            continue
+        run = ROOT / entry
+        if not run.exists():
+            raise ValueError(f"runs file {path}, line {number}: {entry} does not exist")
+        runs.append(run)
+    return runs
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="*", help="run folders, or evaluation JSON files "
                    "(evaluation_TAG.json; default: all runs under --runs-dir)")
     p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--runs-file", help="a file listing the runs, one per line, relative to "
+                   "the repository root (benchmarks/results/paper_tables_runs.txt: the "
+                   "committed table's rows); read after the runs given")
     p.add_argument("--evaluate", action="store_true", help="evaluate runs that have none")
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--out", default=str(RESULTS / "paper_tables.md"))
@@ -199,7 +221,13 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(HERE))
     from throughput import machine
 
-    runs = [pathlib.Path(r) for r in args.runs] or _discover(pathlib.Path(args.runs_dir))
+    runs = [pathlib.Path(r) for r in args.runs]
+    if args.runs_file:
+        try:
+            runs += read_runs_file(args.runs_file)
+        except (OSError, ValueError) as exc:
+            p.error(f"--runs-file: {exc}")
+    runs = runs or _discover(pathlib.Path(args.runs_dir))
     evals = [ev for ev in (_load(r, args.evaluate, args.episodes) for r in runs) if ev]
     if not evals:
         print("no evaluated runs", file=sys.stderr)

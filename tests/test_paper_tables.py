@@ -1,0 +1,44 @@
+"""The committed paper tables are rebuilt from the committed runs they list.
+
+``benchmarks/results/paper_tables_runs.txt`` names every row's run folder or
+evaluation file; ``paper_tables.py --runs-file`` of it must give the committed
+``paper_tables.md`` again (all but its first lines, which name the machine the
+table was written on), so no row is edited by hand or left without its files.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from paper_tables import _load, read_runs_file, tables  # noqa: E402
+
+HEADER_LINES = 4  # title, blank, "Tables written on: <machine> ...", blank
+
+
+def test_committed_tables_are_rebuilt_from_the_listed_runs():
+    runs = read_runs_file(RESULTS / "paper_tables_runs.txt")
+    evals = [_load(run, evaluate=False, episodes=1000) for run in runs]
+    assert all(evals), [str(r) for r, ev in zip(runs, evals) if not ev]
+    committed = (RESULTS / "paper_tables.md").read_text().splitlines()
+    assert committed[2].startswith("Tables written on:")
+    assert tables(evals).splitlines() == committed[HEADER_LINES:]
+    assert json.loads((RESULTS / "paper_tables.json").read_text()) == json.loads(
+        json.dumps(evals, sort_keys=True))
+
+
+def test_runs_file_names_the_line_of_a_missing_run(tmp_path):
+    listed = tmp_path / "runs.txt"
+    listed.write_text("# a comment\n\nbenchmarks/results/gpu_runs/vm20_safe\n"
+                      "benchmarks/results/no_such_run  # gone\n")
+    with pytest.raises(ValueError, match="line 4: benchmarks/results/no_such_run"):
+        read_runs_file(listed)
+    listed.write_text("benchmarks/results/gpu_runs/vm20_safe  # a row\n")
+    assert read_runs_file(listed) == [ROOT / "benchmarks/results/gpu_runs/vm20_safe"]
