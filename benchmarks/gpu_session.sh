@@ -11,7 +11,8 @@
 # kernels (how the range compiles: kernels and speed per solver variant),
 # envs (environment throughput; bopenv: ball on plate alone), vm20 / vm240 (safe velocity maximization,
 # paper preset, trained and evaluated; vm240warm: 240 Hz from vm20's policy; vm20fast: the 20 Hz
-# goal's settings; vm240pj: a per-joint 20 Hz run, then 240 Hz from it), soft / hard (the penalty
+# goal's settings; vm240zs: its policy evaluated at 240 Hz; vm240pj: a per-joint 20 Hz run,
+# then 240 Hz from it), soft / hard (the penalty
 # baselines at 20 Hz, 110 s each), soft240 / hard240 (the same at 240 Hz),
 # vm:NAME:FREQ[:FROM] (a named safe velocity-max run, optionally warm-started
 # from run FROM), bop_in_place / bop_on_plate (20 Hz), and Table III's frequency sweep as
@@ -92,6 +93,17 @@ for stage in "$@"; do
       # 91 s and 95 s of training (rows s31_g20_sm30k*).
       train_eval vm20_fast 330 240 --task velocity_max --freq 20 --action-mode safe \
         --preset smoke --set policy_architecture=per_joint --trajectories 30000 ;;
+    vm240zs)
+      # 240 Hz with no 240 Hz training: vm20fast's policy (run that stage first
+      # in the same invocation; this one waits for its final parameters),
+      # evaluated through a 240 Hz host run of the same preset (20
+      # trajectories; train.evaluate --checkpoint). Session 31: 0.916.
+      wait_for_final vm20_fast 420
+      timeout 200 python3 -m train --out runs/vm240_zs_host --preset smoke --no-progress \
+        --task velocity_max --freq 240 --action-mode safe --set policy_architecture=per_joint \
+        --trajectories 20 \
+        && timeout 240 python3 -m train.evaluate runs/vm240_zs_host --episodes 1000 \
+          --checkpoint "$(ls -d runs/vm20_fast/final/*/ | head -1)" --tag zeroshot20 ;;
     vm240pj)
       # 240 Hz warm-started from a per-joint paper-preset 20 Hz run trained in
       # the same invocation (session 31: 0.916 with seed 0, 0.868 with seed 1;
