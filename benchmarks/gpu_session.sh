@@ -37,6 +37,12 @@ fi
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader >>"$OUT/log" 2>&1
 
+# The settings of issue 5's 20 Hz goal (stages vm20fast, vm240zs): the smoke
+# preset (adaptive learning rate) with the per-joint policy; and the per-joint
+# policy with the adaptive rate on the paper preset (vm240pj).
+FAST=(--preset smoke --set policy_architecture=per_joint)
+PJ=(--set policy_architecture=per_joint --set learning_rate_schedule=ADAPTIVE_KL)
+
 pack() {  # the final policy too (~200 kB a run), to evaluate it again elsewhere
   tar czf "$OUT/results.tgz" benchmarks/results \
     $(find runs -maxdepth 2 \( -name '*.json' -o -name '*.jsonl' -o -name '*.md' \) 2>/dev/null) \
@@ -92,26 +98,24 @@ for stage in "$@"; do
       # trajectories (3.0M steps). Session 31: 0.906 and 0.903 over two seeds,
       # 91 s and 95 s of training (rows s31_g20_sm30k*).
       train_eval vm20_fast 330 240 --task velocity_max --freq 20 --action-mode safe \
-        --preset smoke --set policy_architecture=per_joint --trajectories 30000 ;;
+        "${FAST[@]}" --trajectories 30000 ;;
     vm240zs)
       # 240 Hz with no 240 Hz training: vm20fast's policy (run that stage first
       # in the same invocation; this one waits for its final parameters),
       # evaluated through a 240 Hz host run of the same preset (20
       # trajectories; train.evaluate --checkpoint). Session 31: 0.916.
       wait_for_final vm20_fast 420
-      timeout 200 python3 -m train --out runs/vm240_zs_host --preset smoke --no-progress \
-        --task velocity_max --freq 240 --action-mode safe --set policy_architecture=per_joint \
-        --trajectories 20 \
+      timeout 200 python3 -m train --out runs/vm240_zs_host --no-progress "${FAST[@]}" \
+        --task velocity_max --freq 240 --action-mode safe --trajectories 20 \
         && timeout 240 python3 -m train.evaluate runs/vm240_zs_host --episodes 1000 \
           --checkpoint "$(ls -d runs/vm20_fast/final/*/ | head -1)" --tag zeroshot20 ;;
     vm240pj)
       # 240 Hz warm-started from a per-joint paper-preset 20 Hz run trained in
       # the same invocation (session 31: 0.916 with seed 0, 0.868 with seed 1;
       # rows s31_g20_pj, s31_g240_pjw*).
-      pj=(--set policy_architecture=per_joint --set learning_rate_schedule=ADAPTIVE_KL)
-      train_eval vm20_pj 330 240 --task velocity_max --freq 20 --action-mode safe "${pj[@]}" \
+      train_eval vm20_pj 330 240 --task velocity_max --freq 20 --action-mode safe "${PJ[@]}" \
         && train_eval vm240_pjw 330 240 --task velocity_max --freq 240 --action-mode safe \
-          "${pj[@]}" --init-from runs/vm20_pj ;;
+          "${PJ[@]}" --init-from runs/vm20_pj ;;
     vm:*)
       # vm:NAME:FREQ[:FROM] : safe velocity maximization in runs/NAME at FREQ Hz
       # (TRAIN_EXTRA may change the preset, e.g. "--preset smoke"); with FROM,
