@@ -98,10 +98,6 @@ __all__ = ["BallOnPlate", "default_config", "episode_outcome", "no_adaptations_p
            "HOME_QPOS", "PRIORS", "TURNING_JOINTS", "VARIANTS"]
 
 VARIANTS = ("in_place", "on_plate")
-# Config ``prior``: the baseline policy a "prior_residual" policy adapts
-# (BallOnPlate.prior_action): following the reference (no_adaptations_policy)
-# or keeping the plate level (level_plate_policy).
-PRIORS = ("reference", "level_plate")
 # Plate level (pitch q2 - q4 + q6 = 0; joint 4 turns about -y), elbow up, in front.
 HOME_QPOS = (0.0, 0.5, 0.0, -1.2, 0.0, -1.7, 0.0)
 PLATE_HALF = 0.15      # m, half the side of the square plate
@@ -278,8 +274,7 @@ class BallOnPlate(Env):
         self._ball_q = m.jnt_qposadr[m.joint("ball").id]
         self._ball_v = m.jnt_dofadr[m.joint("ball").id]
         self._plate_top = 2.0 * PLATE_THICK
-        priors = {"reference": no_adaptations_policy, "level_plate": level_plate_policy}
-        self._prior_policy = priors[self.prior](self)  # needs limits and dt, set above
+        self._prior_policy = PRIOR_POLICIES[self.prior](self)  # needs limits and dt, set above
 
     # -- brax Env interface ---------------------------------------------------
     @property
@@ -497,6 +492,13 @@ def level_plate_policy(env: BallOnPlate):
     (``benchmarks/results/bop_baselines_cpu_noise_2p5.md``).
     """
     return _pd_policy(env, ~np.isin(np.arange(N_ARM), TURNING_JOINTS))
+
+
+# Config ``prior``: the baseline policy a "prior_residual" policy adapts
+# (BallOnPlate.prior_action), by name: following the reference or keeping the
+# plate level. PRIORS, the field's choices, are its names.
+PRIOR_POLICIES = {"reference": no_adaptations_policy, "level_plate": level_plate_policy}
+PRIORS = tuple(PRIOR_POLICIES)
 
 
 def episode_outcome(metrics: dict) -> dict:
