@@ -15,7 +15,11 @@ kinematics of one linear-acceleration interval, never typed in by hand:
   return keeps the velocity limit (the rebound floor) and the braking
   acceleration whose worst-case rebound keeps it (the brake floor);
 * the number of careful-return steps each of those needs, solved from the
-  piece boundaries.
+  piece boundaries;
+* the setpoint at which a velocity peak reaches a given velocity, as the
+  coefficients of a quadratic (the peak's equation with its positive
+  denominator cleared), for the velocity certificate's three shapes the
+  search meets most (:func:`jaxsafe.certificates.velocity_root`).
 
 Each entry of :data:`PROFILES` is one generated function: a name, its
 arguments (SymPy symbols) and its named outputs. ``codegen.emit_jax`` prints
@@ -52,6 +56,9 @@ step_jerk = sp.Symbol("step_jerk", positive=True)  # |jerk| * dt: setpoint chang
 n = sp.Symbol("n", positive=True, integer=True)
 x = sp.Symbol("x", positive=True)  # magnitude of a negative setpoint
 i = sp.Symbol("i", integer=True, nonnegative=True)
+x1 = sp.Symbol("x1", real=True)  # a candidate next setpoint
+v_top = sp.Symbol("v_top", real=True)  # the velocity a peak may reach
+a_floor = sp.Symbol("a_floor", negative=True)  # a fixed crossing setpoint
 
 
 def _interval_kinematics():
@@ -93,16 +100,21 @@ def _interval_profiles() -> list[Profile]:
         (v0, a0, a1, dt),
         (("c2", quad), ("c1", lin), ("c0", const)),
     )
-    # Velocity extremum: where the acceleration crosses zero.
-    s_star = sp.solve(sp.Eq(acc.subs(at_s), 0), s)[0]
-    v_star = v0 + sp.simplify(vel.subs(at_s).subs(s, s_star) - v0)
     extremum = Profile(
         "interval_velocity_extremum",
         "Velocity where the acceleration crosses zero inside an interval (a0 != a1).",
         (v0, a0, a1, dt),
-        (("vel", v_star),),
+        (("vel", _velocity_extremum()),),
     )
     return [state, end, coeffs, extremum]
+
+
+def _velocity_extremum() -> sp.Expr:
+    """Velocity where the acceleration crosses zero inside an interval a0 -> a1."""
+    pos, vel, acc = _interval_kinematics()
+    at_s = {t: s * dt}
+    s_star = sp.solve(sp.Eq(acc.subs(at_s), 0), s)[0]
+    return v0 + sp.simplify(vel.subs(at_s).subs(s, s_star) - v0)
 
 
 def _ramp_profiles() -> list[Profile]:
@@ -190,6 +202,47 @@ def _rebound_profiles() -> list[Profile]:
     return [rebound, rebound_steps, brake, brake_steps]
 
 
+def _quadratic_in_setpoint(peak: sp.Expr, positive: sp.Expr, sample: dict):
+    """``(qa, qb, qc)``: ``peak - v_top`` times ``positive`` (a factor > 0
+    wherever the shape applies, checked at ``sample``) as a polynomial in x1
+    of degree <= 2, so its roots are where the peak reaches ``v_top``."""
+    assert positive.subs(sample) > 0
+    poly = sp.Poly(sp.expand(sp.cancel((peak - v_top) * positive)), x1)
+    assert poly.degree() <= 2
+    return tuple(sp.factor_terms(poly.coeff_monomial(x1**k)) for k in (2, 1, 0))
+
+
+def _velocity_root_profiles() -> list[Profile]:
+    # The velocity certificate after a positive setpoint x1 that one step
+    # brings back below 0 (jaxsafe.certificates._velocity_certificate_peak with
+    # one positive setpoint): the interval a0 -> x1, then the crossing
+    # interval x1 -> y, peaking where it crosses 0.
+    _, vel, _ = _interval_kinematics()
+    vel1 = vel.subs(t, dt).subs(a1, x1)
+    crossing_peak = _velocity_extremum().subs({v0: vel1, a0: x1}, simultaneous=True)
+    sample = {x1: 1, a0: 2, a_floor: -1, step_jerk: 3, dt: 1}
+    shapes = [
+        ("velocity_root_clamped",
+         "the crossing setpoint is the fixed a_floor < 0 (the acceleration floor): "
+         "the peak of the crossing interval x1 > 0 -> a_floor",
+         (v0, a0, dt, a_floor, v_top), crossing_peak.subs(a1, a_floor), 2 * (x1 - a_floor)),
+        ("velocity_root_ramp",
+         "the crossing setpoint is x1 - step_jerk (the fastest ramp down): "
+         "the peak of the crossing interval x1 > 0 -> x1 - step_jerk",
+         (v0, a0, dt, step_jerk, v_top), crossing_peak.subs(a1, x1 - step_jerk),
+         2 * step_jerk),
+        ("velocity_root_interval",
+         "the peak inside the interval a0 > 0 -> x1 <= 0 itself",
+         (v0, a0, dt, v_top), _velocity_extremum().subs(a1, x1), 2 * (a0 - x1)),
+    ]
+    return [
+        Profile(name, "Coefficients (qa, qb, qc) of qa x1^2 + qb x1 + qc = 0 where the velocity"
+                f" peak reaches v_top, {doc}.", args,
+                tuple(zip(("qa", "qb", "qc"), _quadratic_in_setpoint(peak, positive, sample))))
+        for name, doc, args, peak, positive in shapes
+    ]
+
+
 PROFILES: tuple[Profile, ...] = tuple(
-    _interval_profiles() + _ramp_profiles() + _rebound_profiles()
+    _interval_profiles() + _ramp_profiles() + _rebound_profiles() + _velocity_root_profiles()
 )

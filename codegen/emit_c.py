@@ -90,6 +90,8 @@ def _constants() -> str:
         f"#define JS_BRAKE_SCALE_ITERATIONS {int(certificates.BRAKE_SCALE_ITERATIONS)}",
         f"#define JS_FEASIBILITY_TOL {float(tol)!r}",
         f"#define JS_SEARCH_MARGIN {float(tolerances.SEARCH_MARGIN)!r}",
+        "#define JS_CLOSED_FORM_RTOL "
+        f"{float(tolerances.CLOSED_FORM_RTOL[np.dtype(np.float64)])!r}",
     ])
 
 

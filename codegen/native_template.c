@@ -395,6 +395,47 @@ static inline double js_accepted_upper_bound(const jaxsafe_side *s, double dt, d
     return js_min(x_vel, js_max(x_pos, -b));
 }
 
+/* certificates._larger_root: 1 and the larger real root of qa x^2 + qb x + qc
+ * (qa >= 0) into *root, or 0 where there is none. */
+static inline int js_larger_root(double qa, double qb, double qc, double *root) {
+    double disc = qb * qb - 4.0 * qa * qc;
+    double sq = js_safe_sqrt(disc);
+    double q = -0.5 * (qb >= 0 ? qb + sq : qb - sq);
+    *root = 0.0;
+    if (!(disc >= 0) || q == 0) return 0;
+    double r_c = qc / q;
+    *root = qa > 0 ? js_max(q / qa, r_c) : r_c;
+    return 1;
+}
+
+/* certificates.velocity_root: 1 and the setpoint just below the one where
+ * the velocity part reaches v_top into *x, where one of its three closed-form
+ * shapes applies (certificates.velocity_root says why the end then lies
+ * within rtol |x| above it, if *x is accepted). */
+static inline int js_velocity_root(const jaxsafe_side *s, double dt, double vel, double acc,
+                                   double v_top, double rtol, double *x) {
+    double qa, qb, qc, xv, top;
+    *x = 0.0;
+    if (vel + 0.5 * dt * js_max(acc, 0.0) > v_top) { /* the root is negative */
+        if (!(acc > 0)) return 0;
+        jsg_velocity_root_interval(vel, acc, dt, v_top, &qa, &qb, &qc);
+        if (!js_larger_root(qa, qb, qc, &xv)) return 0;
+        top = 0.0;
+    } else {
+        double knee = s->j_dn + s->a_min; /* above it, the ramp is above a_min */
+        jsg_velocity_root_clamped(vel, acc, dt, s->a_min, v_top, &qa, &qb, &qc);
+        if (!(js_larger_root(qa, qb, qc, &xv) && xv > 0 && xv <= knee)) {
+            jsg_velocity_root_ramp(vel, acc, dt, s->j_dn, v_top, &qa, &qb, &qc);
+            if (!(js_larger_root(qa, qb, qc, &xv) && xv > knee)) return 0;
+        }
+        top = s->j_dn;
+    }
+    double half = 0.5 * rtol * fabs(xv);
+    if (!(half > 0 && xv + half <= top)) return 0;
+    *x = xv - half;
+    return 1;
+}
+
 /* A quick, conservative test that the top setpoint x is accepted with room to
  * spare; used before any residual (no JAX counterpart: it changes no result).
  *
@@ -488,6 +529,17 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     }
     int part = js_first_largest(p_cap);
     int known_l = from_tail ? known_tail : known_bot, halvings_l = 0, last = 0;
+    /* search.solve: the closed-form root of the velocity part, for the lowest
+     * target; where it is accepted, it is the end. */
+    double xc;
+    if (target == low_target
+        && js_velocity_root(s, dt, vel, acc, s->v_lim + low_target * s->v_scale,
+                            JS_CLOSED_FORM_RTOL, &xc)
+        && xc > x0 && xc < cap) {
+        double cc[3], gc;
+        js_residual_lazy(s, dt, pos, vel, acc, xc, cc, &gc);
+        if (gc <= target) return xc;
+    }
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
         if (part > 0 && !known_l) {
             js_residual_parts(s, dt, pos, vel, acc, xl, cl);

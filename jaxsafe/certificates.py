@@ -58,7 +58,8 @@ from jaxsafe.limits import JointLimits
 from jaxsafe.tolerances import LIMIT_MARGIN
 
 __all__ = ["Side", "sides", "residual_parts", "residual", "largest", "first_largest",
-           "bounds", "accepted_upper_bound", "certificate_tail", "clipped_tail"]
+           "bounds", "accepted_upper_bound", "certificate_tail", "clipped_tail",
+           "velocity_root"]
 
 
 class Side(NamedTuple):
@@ -405,6 +406,66 @@ def accepted_upper_bound(side: Side, dt, pos, vel, acc, tol):
     x_pos = jnp.where(v0_ + h * x_lin <= 0, x_lin, x_quad)
     x_pos = jnp.where(side.p_finite, jnp.maximum(x_pos, -b), jnp.inf)
     return jnp.minimum(x_vel, x_pos)
+
+
+def _larger_root(qa, qb, qc):
+    """``(root, real)``: the larger real root of ``qa x^2 + qb x + qc`` for
+    ``qa >= 0`` (the root of ``qb x + qc`` where ``qa == 0``), in the form
+    that does not cancel (``q = -(qb + sign(qb) sqrt(disc)) / 2``, roots
+    ``q / qa`` and ``qc / q``); ``real`` is False where there is none (the
+    root is then 0). Every division is guarded, so no NaN reaches a value or
+    a gradient."""
+    disc = qb * qb - 4.0 * qa * qc
+    sq = safe_sqrt(disc)
+    q = -0.5 * jnp.where(qb >= 0, qb + sq, qb - sq)
+    q_ok, qa_ok = q != 0, qa > 0
+    r_c = qc / jnp.where(q_ok, q, 1.0)
+    r_a = q / jnp.where(qa_ok, qa, 1.0)
+    root = jnp.where(qa_ok, jnp.maximum(r_a, r_c), r_c)
+    real = (disc >= 0) & q_ok
+    return jnp.where(real, root, 0.0), real
+
+
+def velocity_root(side: Side, dt, vel, acc, v_top, rtol):
+    """``(x, found)``: a setpoint ``x`` just below the one at which the
+    velocity part of the residual (the interval's and the velocity
+    certificate's peak) reaches ``v_top`` (rad/s), in closed form, where the
+    peak has one of the shapes the search meets most (``found``; ``x`` is 0
+    elsewhere).
+
+    The shapes: for ``x <= 0`` after ``acc > 0``, the interval's own peak;
+    for ``0 < x <= j_dn`` (one positive setpoint), the crossing interval's
+    peak with the crossing setpoint at ``a_min`` or on the fastest ramp
+    ``x - j_dn``, whichever is higher. Each shape's peak is increasing in
+    ``x``, and it is a lower bound of the velocity part wherever the shape's
+    range holds: the rebound floor it leaves out only raises the crossing
+    setpoint, and so the peak. Its crossing of ``v_top`` is the larger root
+    of a quadratic derived in ``codegen/derive.py``, ``x_v``; ``x`` is
+    ``x_v - h`` with ``h = rtol |x_v| / 2``, and ``found`` requires
+    ``x_v + h`` inside the shape's range too. So where ``found``, the
+    velocity part exceeds ``v_top`` at ``x + 2 h`` (up to the rounding of
+    ``x_v``, a few ulps where the quadratic is well conditioned, as it is in
+    all three shapes unless ``vel`` is within rounding of ``v_top``): if ``x``
+    is accepted, the end of the accepted setpoints lies within ``2 h`` above
+    it (:func:`jaxsafe.search.solve`). Where the rebound floor or a second
+    positive setpoint shapes the peak, ``x`` is rejected, since the velocity
+    part is higher than its shape there. Which of the three applies follows
+    from the peak at ``x = 0``, ``vel + dt max(acc, 0) / 2``: above
+    ``v_top``, the root is negative.
+    """
+    negative = vel + 0.5 * dt * jnp.maximum(acc, 0.0) > v_top
+    x_i, ok_i = _larger_root(*gen.velocity_root_interval(vel, acc, dt, v_top))
+    x_c, ok_c = _larger_root(*gen.velocity_root_clamped(vel, acc, dt, side.a_min, v_top))
+    x_r, ok_r = _larger_root(*gen.velocity_root_ramp(vel, acc, dt, side.j_dn, v_top))
+    knee = side.j_dn + side.a_min  # above it, the ramp is above a_min
+    ok_i = ok_i & negative & (acc > 0)
+    ok_c = ok_c & ~negative & (x_c > 0) & (x_c <= knee)
+    ok_r = ok_r & ~negative & (x_r > knee)
+    x_v = jnp.where(ok_i, x_i, jnp.where(ok_c, x_c, jnp.where(ok_r, x_r, 0.0)))
+    half = 0.5 * rtol * jnp.abs(x_v)
+    top = jnp.where(ok_i, 0.0, side.j_dn)  # where each shape's range ends
+    found = (ok_i | ok_c | ok_r) & (half > 0) & (x_v + half <= top)
+    return jnp.where(found, x_v - half, 0.0), found
 
 
 def clipped_tail(side: Side, dt, pos, vel, acc):

@@ -40,8 +40,9 @@ from jaxsafe.certificates import (
     largest,
     residual,
     residual_parts,
+    velocity_root,
 )
-from jaxsafe.tolerances import FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
+from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "check_solver", "solver_of",
            "search_bounds", "solve", "upper_end", "compacted", "flattened_batch"]
@@ -356,14 +357,17 @@ def compacted(mask, operands, fn, default, chunk: int):
     slots = -(-n // chunk) * chunk
     rank = jnp.cumsum(mask.astype(jnp.int32)) - 1  # position among the masked
     count = rank[-1] + 1
-    # order[k]: the element of rank k (a search, not a scatter: XLA:CPU runs a
-    # scatter as a loop over its elements); slots past the count hold n,
-    # clipped to the last element when gathered (computed, not used).
-    order = jnp.searchsorted(rank, jnp.arange(slots, dtype=jnp.int32), side="left",
-                             method="scan_unrolled").astype(jnp.int32)
 
     def body(c, out):
-        sel = jax.lax.dynamic_slice(order, (c * chunk,), (chunk,))
+        # sel[k]: the element of rank c * chunk + k (a search, not a scatter:
+        # XLA:CPU runs a scatter as a loop over its elements), for this
+        # chunk's ranks only: searched for all slots at once (method
+        # "scan_unrolled") it took longer than the first pass itself, 2.7 ms
+        # for 28 672 slots (scratch timing, 2-core AMD EPYC, session 32; 1.8 ms
+        # with "scan"). Ranks past the count give n, clipped to the last
+        # element when gathered (computed, not used).
+        ranks = c * chunk + jnp.arange(chunk, dtype=jnp.int32)
+        sel = jnp.searchsorted(rank, ranks, side="left", method="scan").astype(jnp.int32)
         sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
         return jax.lax.dynamic_update_slice(out, fn(*sub), (c * chunk,))
 
@@ -493,6 +497,24 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     decided = jnp.where(case == 1, top, jnp.where(cap_ok, cap, x0))
     decided = jnp.where(case == 2, bottom, decided)
     searched = bracketed & ~infeasible  # the only elements whose end is a root
+
+    # The closed-form root of the velocity part (velocity_root), for the
+    # lowest target (the level at tol / 2, as it is outside the float32 margin
+    # band): where the setpoint it returns, just below the root, is accepted,
+    # it is the end (case 0; the velocity part rejects every setpoint
+    # CLOSED_FORM_RTOL of its magnitude above it) and the root finder is not
+    # needed: most searched sides at 4 to 20 Hz, where the velocity limit
+    # decides the end. Aimed at the target itself, it made XLA:CPU split the
+    # solve's kernel (the candidate then depends on the residuals at the start):
+    # 1.4x the time of the solve without it (4096 x 7 float32 at 4 Hz, 2-core
+    # AMD EPYC, session 32), against no cost here.
+    low_target = (0.5 - SEARCH_MARGIN) * tol
+    x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
+                               CLOSED_FORM_RTOL[np.dtype(pos.dtype)])
+    closed = (searched & found & (x_c > x0) & (x_c < cap) & (target == low_target)
+              & (largest(parts(x_c)) <= target))
+    decided = jnp.where(closed, x_c, decided)
+    searched = searched & ~closed
     if not iterate:
         return decided, infeasible, case, searched
     xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)

@@ -9,7 +9,7 @@ state (:data:`FEASIBILITY_TOL`), how far float32 moves the limits inward
 
 import numpy as np
 
-__all__ = ["FEASIBILITY_TOL", "LIMIT_MARGIN", "SEARCH_MARGIN"]
+__all__ = ["FEASIBILITY_TOL", "LIMIT_MARGIN", "SEARCH_MARGIN", "CLOSED_FORM_RTOL"]
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
@@ -56,3 +56,16 @@ LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
 # rounds to that level (upper end +2.6e-4 rad/s^2). Cost: tol / 4 of the span
 # in residual, far below any width the tests resolve.
 SEARCH_MARGIN = 0.25
+
+# A closed-form end (jaxsafe.certificates.velocity_root) is taken only where,
+# in a bracket this fraction of its magnitude wide around it, the low end is
+# accepted and the high end is not: the root then lies inside, so the end is
+# as close to it as the root finder's own ends (benchmarks/
+# solver_convergence.py: within 1e-12 of the span after its iterations).
+# float64: 1e-13, the bracket width at which the C path's search loop stops;
+# half of it is 225 ulps, far above the rounding of the closed form and of
+# the residual (a few ulps; where the quadratic's root is ill-conditioned the
+# check fails and the root finder runs). float32: 64 ulps (as
+# FEASIBILITY_TOL), the float32 search's own resolution.
+CLOSED_FORM_RTOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
+                    np.dtype(np.float64): 1e-13}

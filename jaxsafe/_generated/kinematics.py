@@ -9,7 +9,7 @@ pure ``jax.numpy`` and works under jit, vmap and grad.
 
 import jax.numpy as jnp
 
-__all__ = ["interval_state", "interval_end", "interval_velocity_coeffs", "interval_velocity_extremum", "ramp_state", "hold_peak", "rebound_floor", "rebound_floor_steps_real", "brake_floor", "brake_floor_steps_real"]
+__all__ = ["interval_state", "interval_end", "interval_velocity_coeffs", "interval_velocity_extremum", "ramp_state", "hold_peak", "rebound_floor", "rebound_floor_steps_real", "brake_floor", "brake_floor_steps_real", "velocity_root_clamped", "velocity_root_ramp", "velocity_root_interval"]
 
 
 def interval_state(p0, v0, a0, a1, dt, s):
@@ -87,3 +87,28 @@ def brake_floor_steps_real(v_lim, step_jerk, dt):
     """Real-valued number of careful-return steps for the brake floor (take the ceiling)."""
     n = -1 + jnp.sqrt(dt*step_jerk - 2*v_lim)/(jnp.sqrt(dt)*jnp.sqrt(step_jerk))
     return n
+
+
+def velocity_root_clamped(v0, a0, dt, a_floor, v_top):
+    """Coefficients (qa, qb, qc) of qa x1^2 + qb x1 + qc = 0 where the velocity peak reaches v_top, the crossing setpoint is the fixed a_floor < 0 (the acceleration floor): the peak of the crossing interval x1 > 0 -> a_floor."""
+    _t0 = a0*dt + 2*v0 - 2*v_top
+    qa = 2*dt
+    qb = _t0 - a_floor*dt
+    qc = -_t0*a_floor
+    return (qa, qb, qc)
+
+
+def velocity_root_ramp(v0, a0, dt, step_jerk, v_top):
+    """Coefficients (qa, qb, qc) of qa x1^2 + qb x1 + qc = 0 where the velocity peak reaches v_top, the crossing setpoint is x1 - step_jerk (the fastest ramp down): the peak of the crossing interval x1 > 0 -> x1 - step_jerk."""
+    qa = dt
+    qb = dt*step_jerk
+    qc = step_jerk*(a0*dt + 2*v0 - 2*v_top)
+    return (qa, qb, qc)
+
+
+def velocity_root_interval(v0, a0, dt, v_top):
+    """Coefficients (qa, qb, qc) of qa x1^2 + qb x1 + qc = 0 where the velocity peak reaches v_top, the peak inside the interval a0 > 0 -> x1 <= 0 itself."""
+    qa = 0
+    qb = 2*(-v0 + v_top)
+    qc = a0*(a0*dt + 2*v0 - 2*v_top)
+    return (qa, qb, qc)
