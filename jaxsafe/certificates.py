@@ -414,7 +414,10 @@ def _larger_root(qa, qb, qc):
     that does not cancel (``q = -(qb + sign(qb) sqrt(disc)) / 2``, roots
     ``q / qa`` and ``qc / q``); ``real`` is False where there is none (the
     root is then 0). Every division is guarded, so no NaN reaches a value or
-    a gradient."""
+    a gradient. A Python ``qa`` (a generated 0) becomes an array of the
+    coefficients' dtype: left a Python scalar, the Pallas kernel's Triton
+    lowering failed on a select of a float64 constant (H100, session 32)."""
+    qa = jnp.asarray(qa, jnp.result_type(qb, qc))
     disc = qb * qb - 4.0 * qa * qc
     sq = safe_sqrt(disc)
     q = -0.5 * jnp.where(qb >= 0, qb + sq, qb - sq)
