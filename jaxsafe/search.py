@@ -72,6 +72,11 @@ class Solver(NamedTuple):
         solve and runs the root finder only where the closed-form cap or the
         start does not give the end (:func:`_vmappable_solver`).
       chunk: elements per compacted chunk, an int >= 1.
+      closed_form: take the closed-form end where it applies
+        (:func:`jaxsafe.certificates.velocity_root`) instead of the root
+        finder's: ``True``, ``False``, or ``None``, in the XLA program but not
+        in the Pallas kernel. Ends within ``CLOSED_FORM_RTOL`` of each other
+        either way (both are within that of the root).
     """
 
     # Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
@@ -146,6 +151,17 @@ class Solver(NamedTuple):
     compact: bool = True
     chunk: int = 1024  # elements per chunk: each chunk is one fused kernel
 
+    # The closed-form end skips the root finder where it is taken: in the C
+    # path (the loop stops), under jax.vmap (compacted: only the rest search)
+    # and in the XLA program of unbatched calls (where every element runs the
+    # iterations anyway, so it gains nothing and costs a residual there: 1.86e6
+    # against 1.94e6 joint evaluations per second, float32, 4096 x 7 at 4 Hz,
+    # 2-core AMD EPYC, session 32). None keeps it out of the Pallas kernel,
+    # where every block runs the iterations too: there it ran at 0.79x (6.3e8
+    # against 8.0e8 joint evaluations per second, float32, 4194304 x 7 at
+    # 4 Hz, H100, benchmarks/throughput.py, session 32).
+    closed_form: bool | None = None
+
 
 KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
 DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
@@ -170,13 +186,16 @@ def check_solver(solver) -> Solver:
         raise ValueError(f"solver.compact must be a bool, got {solver.compact!r}")
     if not (is_int(solver.chunk) and solver.chunk >= 1):
         raise ValueError(f"solver.chunk must be an int >= 1, got {solver.chunk!r}")
+    if not (solver.closed_form is None or isinstance(solver.closed_form, (bool, np.bool_))):
+        raise ValueError(f"solver.closed_form must be a bool or None, got {solver.closed_form!r}")
     unroll = solver.unroll
     if is_int(unroll):  # k iterations per trip; 1 per trip is the rolled loop
         unroll = int(unroll) if unroll > 1 else False
     else:
         unroll = bool(unroll)
+    closed_form = None if solver.closed_form is None else bool(solver.closed_form)
     return Solver(int(solver.iterations), unroll, solver.kernel, bool(solver.compact),
-                  int(solver.chunk))
+                  int(solver.chunk), closed_form)
 
 
 def solver_of(solver, unroll) -> Solver:
@@ -245,7 +264,8 @@ def _solve_blockwise(solver: Solver, side: Side, dt, pos, vel, acc):
     stays rolled in the kernel: Triton keeps a loop and its carry in
     registers anyway."""
     dtype = pos.dtype
-    rolled = solver._replace(unroll=False)
+    # The loop rolled; the closed form only where asked for (Solver.closed_form).
+    rolled = solver._replace(unroll=False, closed_form=bool(solver.closed_form))
 
     def fn(*ops):
         fields, (dt_, pos_, vel_, acc_) = ops[:len(side)], ops[len(side):]
@@ -497,6 +517,20 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     decided = jnp.where(case == 1, top, jnp.where(cap_ok, cap, x0))
     decided = jnp.where(case == 2, bottom, decided)
     searched = bracketed & ~infeasible  # the only elements whose end is a root
+    if solver.closed_form is not False:
+        decided, searched = _closed_form_end(side, dt, pos, vel, acc, parts, target, x0, cap,
+                                             decided, searched)
+    if not iterate:
+        return decided, infeasible, case, searched
+    xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)
+    x = jnp.where(searched, xl, decided)
+    return x, infeasible, case
+
+
+def _closed_form_end(side: Side, dt, pos, vel, acc, parts, target, x0, cap, decided, searched):
+    """``(decided, searched)`` of :func:`_solve_elementwise` with the closed-form
+    end taken where it applies (:class:`Solver`, ``closed_form``)."""
+    tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
 
     # The closed-form root of the velocity part (velocity_root), for the
     # lowest target (the level at tol / 2, as it is outside the float32 margin
@@ -505,21 +539,16 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     # CLOSED_FORM_RTOL of its magnitude above it) and the root finder is not
     # needed: most searched sides at 4 to 20 Hz, where the velocity limit
     # decides the end. Aimed at the target itself, it made XLA:CPU split the
-    # solve's kernel (the candidate then depends on the residuals at the start):
-    # 1.4x the time of the solve without it (4096 x 7 float32 at 4 Hz, 2-core
-    # AMD EPYC, session 32), against no cost here.
+    # solve's kernel (the candidate then depends on the residuals at the
+    # start): the unbatched range took 1.4x the time of the one without the
+    # closed form (4096 x 7 float32 at 4 Hz, 2-core AMD EPYC, session 32); at
+    # the lowest target it stays one kernel (1.06x).
     low_target = (0.5 - SEARCH_MARGIN) * tol
     x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
                                CLOSED_FORM_RTOL[np.dtype(pos.dtype)])
     closed = (searched & found & (x_c > x0) & (x_c < cap) & (target == low_target)
               & (largest(parts(x_c)) <= target))
-    decided = jnp.where(closed, x_c, decided)
-    searched = searched & ~closed
-    if not iterate:
-        return decided, infeasible, case, searched
-    xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)
-    x = jnp.where(searched, xl, decided)
-    return x, infeasible, case
+    return jnp.where(closed, x_c, decided), searched & ~closed
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))

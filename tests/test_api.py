@@ -128,6 +128,7 @@ def test_bad_input_raises_eagerly(kwargs, match):
     (js.Solver(kernel="gpu"), "solver.kernel"),
     (js.Solver(compact=1), "solver.compact"),
     (js.Solver(chunk=0), "solver.chunk"),
+    (js.Solver(closed_form=1), "solver.closed_form"),
     ({"iterations": 14}, "solver must be a jaxsafe.Solver"),
 ])
 def test_bad_solver_settings_raise_eagerly(solver, match):

@@ -13,8 +13,10 @@ from jaxsafe import blockwise
 
 
 def _solver(kernel: str) -> js.Solver:
-    """The solver settings with ``kernel``, the loop as the comparisons run it (ROLLED)."""
-    return js.Solver(kernel=kernel, unroll=ROLLED)
+    """The solver settings with ``kernel``, the loop as the comparisons run it
+    (ROLLED), and no closed-form end, which the kernel leaves out by default
+    (``Solver.closed_form``), so both sides run the same program."""
+    return js.Solver(kernel=kernel, unroll=ROLLED, closed_form=False)
 
 
 def _states(dtype, freq=4.0, steps=30, robots=24):
@@ -76,7 +78,7 @@ def _pallas_calls(jaxpr):
 def test_vmap_folds_the_batch_into_one_flat_kernel():
     limits, dt, p, v, a = _states(np.float64)
     f = jax.vmap(lambda p, v, a: js.safe_acceleration_range(
-        limits, dt, p, v, a, solver=js.Solver(kernel="interpret")))
+        limits, dt, p, v, a, solver=js.Solver(kernel="interpret", closed_form=False)))
     calls = _pallas_calls(jax.make_jaxpr(f)(p, v, a))
     # One kernel per side, each over all batch x 7 elements as one flat axis
     # (Pallas' own batching rule would give (batch, block) operands instead).
