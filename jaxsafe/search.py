@@ -375,7 +375,13 @@ def compacted(mask, operands, fn, default, chunk: int):
     n = mask.shape[0]
     chunk = min(chunk, n)
     slots = -(-n // chunk) * chunk
-    rank = jnp.cumsum(mask.astype(jnp.int32)) - 1  # position among the masked
+    # rank[i]: the position of element i among the masked. Behind a barrier:
+    # with the gathers below fused onto its computation, the first pass of the
+    # compacted solve (the program that makes ``mask``) ran at half its speed,
+    # on one core too (scratch timing, session 32, 2-core AMD EPYC: 4.0
+    # against 2.2 ms for the first pass, a cumsum and one gather over 28 672
+    # float32 elements at 4 Hz).
+    rank = jax.lax.optimization_barrier(jnp.cumsum(mask.astype(jnp.int32)) - 1)
     count = rank[-1] + 1
 
     def body(c, out):
