@@ -57,15 +57,16 @@ LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
 # in residual, far below any width the tests resolve.
 SEARCH_MARGIN = 0.25
 
-# A closed-form end (jaxsafe.certificates.velocity_root) is taken only where,
-# in a bracket this fraction of its magnitude wide around it, the low end is
-# accepted and the high end is not: the root then lies inside, so the end is
-# as close to it as the root finder's own ends (benchmarks/
+# The width of the bracket around a closed-form root of the velocity part
+# (jaxsafe.certificates.velocity_root), as a fraction of its magnitude: the
+# point it returns lies half of it below the root, and the velocity part
+# rejects the point half of it above, so an accepted point is within this of
+# the end, as close as the root finder's own ends (benchmarks/
 # solver_convergence.py: within 1e-12 of the span after its iterations).
 # float64: 1e-13, the bracket width at which the C path's search loop stops;
-# half of it is 225 ulps, far above the rounding of the closed form and of
-# the residual (a few ulps; where the quadratic's root is ill-conditioned the
-# check fails and the root finder runs). float32: 64 ulps (as
-# FEASIBILITY_TOL), the float32 search's own resolution.
+# half of it is 225 ulps, far above the rounding of the closed form (a few
+# ulps where the quadratic is well conditioned; tests/test_closed_form.py
+# checks the rejection above). float32: 64 ulps (as FEASIBILITY_TOL), the
+# float32 search's own resolution.
 CLOSED_FORM_RTOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
                     np.dtype(np.float64): 1e-13}
