@@ -111,7 +111,7 @@ def _interval_profiles() -> list[Profile]:
 
 def _velocity_extremum() -> sp.Expr:
     """Velocity where the acceleration crosses zero inside an interval a0 -> a1."""
-    pos, vel, acc = _interval_kinematics()
+    _, vel, acc = _interval_kinematics()
     at_s = {t: s * dt}
     s_star = sp.solve(sp.Eq(acc.subs(at_s), 0), s)[0]
     return v0 + sp.simplify(vel.subs(at_s).subs(s, s_star) - v0)

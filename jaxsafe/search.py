@@ -524,7 +524,7 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     decided = jnp.where(case == 2, bottom, decided)
     searched = bracketed & ~infeasible  # the only elements whose end is a root
     if solver.closed_form is not False:
-        decided, searched = _closed_form_end(side, dt, pos, vel, acc, parts, target, x0, cap,
+        decided, searched = _closed_form_end(side, dt, vel, acc, parts, target, x0, cap,
                                              decided, searched)
     if not iterate:
         return decided, infeasible, case, searched
@@ -533,10 +533,11 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     return x, infeasible, case
 
 
-def _closed_form_end(side: Side, dt, pos, vel, acc, parts, target, x0, cap, decided, searched):
+def _closed_form_end(side: Side, dt, vel, acc, parts, target, x0, cap, decided, searched):
     """``(decided, searched)`` of :func:`_solve_elementwise` with the closed-form
     end taken where it applies (:class:`Solver`, ``closed_form``)."""
-    tol = FEASIBILITY_TOL[np.dtype(pos.dtype)]
+    dtype = np.dtype(vel.dtype)
+    tol = FEASIBILITY_TOL[dtype]
 
     # The closed-form root of the velocity part (velocity_root), for the
     # lowest target (the level at tol / 2, as it is outside the float32 margin
@@ -551,7 +552,7 @@ def _closed_form_end(side: Side, dt, pos, vel, acc, parts, target, x0, cap, deci
     # the lowest target it stays one kernel (1.06x).
     low_target = (0.5 - SEARCH_MARGIN) * tol
     x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
-                               CLOSED_FORM_RTOL[np.dtype(pos.dtype)])
+                               CLOSED_FORM_RTOL[dtype])
     closed = (searched & found & (x_c > x0) & (x_c < cap) & (target == low_target)
               & (largest(parts(x_c)) <= target))
     return jnp.where(closed, x_c, decided), searched & ~closed
