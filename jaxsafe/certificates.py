@@ -59,7 +59,7 @@ from jaxsafe.tolerances import LIMIT_MARGIN
 
 __all__ = ["Side", "sides", "residual_parts", "residual", "largest", "first_largest",
            "bounds", "accepted_upper_bound", "certificate_tail", "clipped_tail",
-           "velocity_root"]
+           "velocity_tail", "velocity_root"]
 
 
 class Side(NamedTuple):
@@ -305,6 +305,19 @@ def _return_certificate_peak(side: Side, dt, pos1, vel1, x):
     return jnp.where(c >= x - side.j_dn, peak, jnp.inf)
 
 
+def velocity_tail(side: Side, dt, pos, vel, acc):
+    """The velocity certificate's next setpoint from state ``(pos, vel, acc)``:
+    down at the fastest jerk; crossing zero, no lower than the rebound floor;
+    once negative, back up toward 0. :func:`certificate_tail` is at most this
+    (it is the smaller of this and the position certificate's next
+    setpoint), so it bounds the tail without the position certificates."""
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
+    ramp = acc - side.j_dn
+    crossing = _crossing_setpoint(side, ramp, floor)
+    return jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
+                     jnp.minimum(acc + side.j_up, 0.0))
+
+
 def certificate_tail(side: Side, dt, pos, vel, acc):
     """The next setpoint both certificates continue with from state ``(vel, acc)``.
 
@@ -314,11 +327,7 @@ def certificate_tail(side: Side, dt, pos, vel, acc):
     both (each residual grows with the setpoint).
     """
     pos_next = _brake_step(side, acc)
-    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos))
-    ramp = acc - side.j_dn
-    crossing = _crossing_setpoint(side, ramp, floor)
-    vel_next = jnp.where(acc > 0, jnp.where(ramp > 0, ramp, crossing),
-                         jnp.minimum(acc + side.j_up, 0.0))
+    vel_next = velocity_tail(side, dt, pos, vel, acc)
     # Where the velocity certificate's continuation also keeps the position
     # (and peaks lower than the brake certificate), it is the position
     # certificate too.

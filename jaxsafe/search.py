@@ -41,6 +41,7 @@ from jaxsafe.certificates import (
     residual,
     residual_parts,
     velocity_root,
+    velocity_tail,
 )
 from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
@@ -514,18 +515,22 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     # bottom.) Where the start is accepted (its residual <= level, as the
     # bottom's always is unless flagged) but above the target, the start
     # itself is the end: case 3 (the tail) or 4 (the bottom), which only
-    # states inside the float32 margin band reach.
-    infeasible = (r_bot > flag_tol) & (r_cap > (0.5 - SEARCH_MARGIN) * tol)
+    # states inside the float32 margin band reach. A closed-form end
+    # (:func:`_closed_form_end`) is the end wherever it is taken, like a cap
+    # accepted at the lowest target.
+    low_target = (0.5 - SEARCH_MARGIN) * tol
+    closed, x_c = jnp.zeros_like(bracketed), cap
+    if solver.closed_form is not False:
+        closed, x_c = _closed_form_end(side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap)
+    infeasible = (r_bot > flag_tol) & (r_cap > low_target) & ~closed
     cap_ok = g_cap <= 0
     case = jnp.where(cap_ok, jnp.where(cap >= top, 1, 0),
                      jnp.where(g0 <= 0, 0, jnp.where(from_tail, 3, 4)))
-    case = jnp.where(infeasible, 2, case).astype(jnp.int32)
+    case = jnp.where(closed, 0, jnp.where(infeasible, 2, case)).astype(jnp.int32)
     decided = jnp.where(case == 1, top, jnp.where(cap_ok, cap, x0))
     decided = jnp.where(case == 2, bottom, decided)
-    searched = bracketed & ~infeasible  # the only elements whose end is a root
-    if solver.closed_form is not False:
-        decided, searched = _closed_form_end(side, dt, vel, acc, parts, target, x0, cap,
-                                             decided, searched)
+    decided = jnp.where(closed, x_c, decided)
+    searched = bracketed & ~infeasible & ~closed  # the only elements whose end is a root
     if not iterate:
         return decided, infeasible, case, searched
     xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)
@@ -533,29 +538,36 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     return x, infeasible, case
 
 
-def _closed_form_end(side: Side, dt, vel, acc, parts, target, x0, cap, decided, searched):
-    """``(decided, searched)`` of :func:`_solve_elementwise` with the closed-form
-    end taken where it applies (:class:`Solver`, ``closed_form``)."""
-    dtype = np.dtype(vel.dtype)
-    tol = FEASIBILITY_TOL[dtype]
+def _closed_form_end(side: Side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap):
+    """``(closed, x)``: where ``closed``, the closed-form end ``x`` of
+    :func:`_solve_elementwise` (:class:`Solver`, ``closed_form``).
 
-    # The closed-form root of the velocity part (velocity_root), for the
-    # lowest target (the level at tol / 2, as it is outside the float32 margin
-    # band): where the setpoint it returns, just below the root, is accepted,
-    # it is the end (case 0; the velocity part rejects every setpoint
-    # CLOSED_FORM_RTOL of its magnitude above it) and the root finder is not
-    # needed: most searched sides at 4 to 20 Hz, where the velocity limit
-    # decides the end. Aimed at the target itself, it made XLA:CPU split the
-    # solve's kernel (the candidate then depends on the residuals at the
-    # start): the unbatched range took 1.4x the time of the one without the
-    # closed form (4096 x 7 float32 at 4 Hz, 2-core AMD EPYC, session 32); at
-    # the lowest target it stays one kernel (1.06x).
-    low_target = (0.5 - SEARCH_MARGIN) * tol
+    ``x`` is the closed-form root of the velocity part (velocity_root) for
+    the lowest target, ``(0.5 - SEARCH_MARGIN) * tol``, less half its
+    bracket: where the cap is not accepted at that target but ``x`` is, and
+    ``x`` lies above the velocity certificate's next setpoint (clipped into
+    the bounds; it bounds the certificate tail, so ``x`` is above the start of
+    any search) and below the cap, ``x`` is the end (case 0): the velocity
+    part rejects every setpoint ``CLOSED_FORM_RTOL`` of its magnitude above
+    it, and the root finder is not needed. Like a cap accepted at that
+    target, it is the end whatever the level, so it needs neither the
+    bottom's nor the tail's residual: the C path (js_solve) takes it before
+    evaluating either. On reachable iiwa states it decides 6 / 21 / 49 / 18 /
+    5 % of the upper sides at 1 / 2.5 / 4 / 10 / 20 Hz, all that the root
+    finder would search there otherwise but 94 / 63 / 9.2 / 1.4 / 0.03 %
+    (4096 x 7, float64, session 33). It depends on no residual but its own,
+    so XLA:CPU keeps the solve one kernel: aimed at the level-dependent
+    target (session 32) it split the kernel, and the unbatched range took
+    1.4x the time.
+    """
+    dtype = np.dtype(vel.dtype)
+    low_target = (0.5 - SEARCH_MARGIN) * FEASIBILITY_TOL[dtype]
     x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
                                CLOSED_FORM_RTOL[dtype])
-    closed = (searched & found & (x_c > x0) & (x_c < cap) & (target == low_target)
-              & (largest(parts(x_c)) <= target))
-    return jnp.where(closed, x_c, decided), searched & ~closed
+    above_tail = x_c > jnp.clip(velocity_tail(side, dt, pos, vel, acc), bottom, top)
+    closed = ((r_cap > low_target) & found & above_tail & (x_c < cap)
+              & (largest(parts(x_c)) <= low_target))
+    return closed, x_c
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))

@@ -356,22 +356,21 @@ static inline double js_return_certificate_peak(const jaxsafe_side *s, double dt
     return peak;
 }
 
+/* certificates.velocity_tail */
+static inline double js_velocity_tail(const jaxsafe_side *s, double dt, double pos, double vel,
+                                      double acc) {
+    double ramp = acc - s->j_dn;
+    if (!(acc > 0)) return js_min(acc + s->j_up, 0.0);
+    if (ramp > 0) return ramp;
+    double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos));
+    return js_crossing_setpoint(s, ramp, floor_);
+}
+
 /* certificates.certificate_tail */
 static inline double js_certificate_tail(const jaxsafe_side *s, double dt, double pos, double vel,
                                          double acc) {
     double pos_next = js_brake_step(s, acc);
-    double vel_next;
-    double ramp = acc - s->j_dn;
-    if (acc > 0) {
-        if (ramp > 0) {
-            vel_next = ramp;
-        } else {
-            double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos));
-            vel_next = js_crossing_setpoint(s, ramp, floor_);
-        }
-    } else {
-        vel_next = js_min(acc + s->j_up, 0.0);
-    }
+    double vel_next = js_velocity_tail(s, dt, pos, vel, acc);
     if (js_return_certificate_peak(s, dt, pos, vel, acc)
         < js_position_certificate_peak(s, dt, pos, vel, acc)) {
         pos_next = js_return_setpoint(s, dt, pos, vel, acc);
@@ -600,6 +599,18 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
      * bottom's residual. */
     const double low_target = (0.5 - JS_SEARCH_MARGIN) * tol;
     if (r_cap <= low_target) return cap;
+    /* search._closed_form_end: the closed-form root of the velocity part, for
+     * the lowest target; where it is accepted (above the velocity
+     * certificate's next setpoint, below the cap), it is the end, whatever
+     * the bottom's and the tail's residuals. */
+    double xc;
+    if (js_velocity_root(s, dt, vel, acc, s->v_lim + low_target * s->v_scale,
+                         JS_CLOSED_FORM_RTOL, &xc)
+        && xc < cap && xc > js_clip(js_velocity_tail(s, dt, pos, vel, acc), bottom, top)) {
+        double cc[3], gc;
+        js_residual_lazy(s, dt, pos, vel, acc, xc, cc, &gc);
+        if (gc <= low_target) return xc;
+    }
     int known_bot = js_residual_lazy(s, dt, pos, vel, acc, bottom, p_bot, &r_bot);
     *infeasible = r_bot > tol;
     if (*infeasible) return bottom; /* case 2 */
@@ -629,17 +640,6 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     }
     int part = js_first_largest(p_cap);
     int known_l = from_tail ? known_tail : known_bot, halvings_l = 0, last = 0;
-    /* search.solve: the closed-form root of the velocity part, for the lowest
-     * target; where it is accepted, it is the end. */
-    double xc;
-    if (target == low_target
-        && js_velocity_root(s, dt, vel, acc, s->v_lim + low_target * s->v_scale,
-                            JS_CLOSED_FORM_RTOL, &xc)
-        && xc > x0 && xc < cap) {
-        double cc[3], gc;
-        js_residual_lazy(s, dt, pos, vel, acc, xc, cc, &gc);
-        if (gc <= target) return xc;
-    }
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
         if (part > 0 && !known_l) {
             js_residual_parts(s, dt, pos, vel, acc, xl, cl);
