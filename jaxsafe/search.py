@@ -134,10 +134,18 @@ class Solver(NamedTuple):
 
     # Vmapped calls (environments stepped by jax.vmap, 7 joints per copy): the XLA
     # program flattens the batch into the elements of one solve and compacts it
-    # (:func:`_vmappable_solver`). A first pass decides every side whose end the
-    # closed-form cap or the start gives; only the rest (the start accepted, the
-    # cap rejected) run the root finder, gathered into chunks of ``chunk``
-    # elements (:func:`compacted`, a loop over the chunks they fill). On
+    # (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
+    # residuals per element) decides every side whose end is the cap or the
+    # closed form; only the rest run the whole solve, gathered into chunks of
+    # ``chunk`` elements (:func:`compacted`, a loop over the chunks they fill).
+    # Before session 33 the first pass was the whole solve but the root finder
+    # (four residuals): the vmapped range, 4096 copies x 7 at 4 Hz, took 10.9
+    # against 7.0 ms now in float32 and 53.7 against 30.5 ms in float64 (2-core
+    # AMD EPYC, scratch timing, one process each; 8.7 / 6.1 and 50.8 / 26.0 ms
+    # at 20 Hz). In float64 XLA:CPU does not vectorize the first pass (LLVM's
+    # cost model finds it "not beneficial"): 5.9 ms for 28 672 elements against
+    # 1.0 ms in float32, so float64 gains least. Before that, the first pass
+    # decided what the closed-form cap or the start gave. On
     # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
     # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
     # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
@@ -420,23 +428,29 @@ def _vmappable_solver(solver: Solver, compact: bool):
     def solve(*operands):
         if not compact:
             return _solve_elementwise(*operands, solver=solver)
-        x, infeasible, case, searched = _solve_elementwise(*operands, solver=solver,
-                                                            iterate=False)
-        # One float per element, in one kernel: NaN where the search must run,
-        # +inf where the side is flagged (its end is the bottom). As two
-        # outputs, XLA:CPU computed the residuals they share once for each;
-        # packed as a complex number, it emitted scalar code (27 against
-        # 3 ms per side, 28 672 float32 elements).
-        m = _one_kernel(jnp.where(searched, jnp.nan, jnp.where(infeasible, jnp.inf, x)))
-        run, infeasible = jnp.isnan(m), m == jnp.inf
+        # First pass, one float per element in one kernel: the end where the
+        # cap is accepted at the lowest target or the closed form is taken
+        # (:func:`_first_ends`), NaN elsewhere. Only the rest run the whole
+        # solve, root finder included, with the flag packed as +inf (its end
+        # is the bottom). As two outputs, XLA:CPU computed the residuals they
+        # share once for each; packed as a complex number, it emitted scalar
+        # code (27 against 3 ms per side, 28 672 float32 elements).
         side, acc = operands[0], operands[4]
-        decided = jnp.where(infeasible, bounds(side, acc)[0], m)
-        x = compacted(run, operands,
-                       lambda *o: _one_kernel(_solve_elementwise(*o, solver=solver)[0]), decided,
-                       solver.chunk)
-        # case is computed only where it is used (the derivative rule of
-        # upper_end), by the program before the barrier.
-        return x, infeasible, jnp.where(run, 0, case)
+        first = _one_kernel(_first_ends(*operands, solver=solver))
+        run = jnp.isnan(first)
+
+        def rest(*o):
+            x, infeasible, _ = _solve_elementwise(*o, solver=solver)
+            return _one_kernel(jnp.where(infeasible, jnp.inf, x))
+
+        m = compacted(run, operands, rest, first, solver.chunk)
+        infeasible = m == jnp.inf
+        x = jnp.where(infeasible, bounds(side, acc)[0], m)
+        # case is used only by the derivative rule of upper_end (the primal
+        # program drops it): from the whole solve without the root finder,
+        # for every element (a root where the root finder ran).
+        _, _, case, searched = _solve_elementwise(*operands, solver=solver, iterate=False)
+        return x, infeasible, jnp.where(searched, 0, case)
 
     @solve.def_vmap
     def _batched(axis_size, in_batched, *args):
@@ -536,6 +550,28 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     xl = _roots((side, dt, pos, vel, acc, target, x0, cl0, cap, gh0, part0), solver)
     x = jnp.where(searched, xl, decided)
     return x, infeasible, case
+
+
+def _first_ends(side: Side, dt, pos, vel, acc, solver: Solver):
+    """The end of :func:`_solve_elementwise` where it needs neither the
+    bottom's nor the tail's residual, NaN elsewhere: the cap where it is
+    accepted at the lowest target (``(0.5 - SEARCH_MARGIN) * tol``, accepted
+    at every level), the closed-form end where it is taken
+    (:func:`_closed_form_end`). Neither is ever flagged. Two residuals per
+    element (the cap's and the closed form's) against four before the root
+    finder in the whole solve."""
+    low_target = (0.5 - SEARCH_MARGIN) * FEASIBILITY_TOL[np.dtype(pos.dtype)]
+    bottom, top, cap = search_bounds(side, dt, pos, vel, acc)
+
+    def parts(x):
+        return residual_parts(side, dt, pos, vel, acc, x)
+
+    r_cap = largest(parts(cap))
+    first = jnp.where(r_cap <= low_target, cap, jnp.nan)
+    if solver.closed_form is not False:
+        closed, x_c = _closed_form_end(side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap)
+        first = jnp.where(closed, x_c, first)
+    return first
 
 
 def _closed_form_end(side: Side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap):
