@@ -150,6 +150,17 @@ def _careful_drop(mag: sp.Expr) -> sp.Expr:
     return -dt * sp.simplify(ramp + last)
 
 
+def _one_sqrt(form: sp.Expr, root: sp.Expr) -> sp.Expr:
+    """``form``, checked to equal ``root``: a step count's root written with
+    one square root and no quotient of square roots. SymPy simplifies such a
+    root to ``sqrt(a) / sqrt(b)``, which XLA:CPU rewrites to ``sqrt(a) *
+    rsqrt(b)``; its float64 rsqrt has no vector form, so LLVM left every
+    float64 loop holding one unvectorized (the compacted solve's first pass
+    took 5.9 ms for 28 672 elements against 1.0 ms in float32, session 33)."""
+    assert sp.simplify(form - root) == 0, (form, root)
+    return form
+
+
 def _rebound_profiles() -> list[Profile]:
     # Rebound floor: a crossing interval a0 -> -x starts at velocity v0; after
     # it, the careful return. The lowest velocity reached is at the end.
@@ -175,7 +186,7 @@ def _rebound_profiles() -> list[Profile]:
         "rebound_floor_steps_real",
         "Real-valued number of careful-return steps for the rebound floor (take the ceiling).",
         (margin, step_jerk),
-        (("n", sp.simplify(n_boundary)),),
+        (("n", _one_sqrt((sp.sqrt(1 + 8 * margin / step_jerk) - 1) / 2, n_boundary)),),
     )
     # Brake floor: braking at -b while v crosses 0 inside an interval leaves at
     # most dt * b of negative velocity; the careful return from -b loses more.
@@ -197,7 +208,7 @@ def _rebound_profiles() -> list[Profile]:
         "brake_floor_steps_real",
         "Real-valued number of careful-return steps for the brake floor (take the ceiling).",
         (v_lim, step_jerk, dt),
-        (("n", sp.simplify(b_boundary)),),
+        (("n", _one_sqrt(sp.sqrt(1 - 2 * v_lim / (dt * step_jerk)) - 1, b_boundary)),),
     )
     return [rebound, rebound_steps, brake, brake_steps]
 

@@ -142,10 +142,13 @@ class Solver(NamedTuple):
     # (four residuals): the vmapped range, 4096 copies x 7 at 4 Hz, took 10.9
     # against 7.0 ms now in float32 and 53.7 against 30.5 ms in float64 (2-core
     # AMD EPYC, scratch timing, one process each; 8.7 / 6.1 and 50.8 / 26.0 ms
-    # at 20 Hz). In float64 XLA:CPU does not vectorize the first pass (LLVM's
-    # cost model finds it "not beneficial"): 5.9 ms for 28 672 elements against
-    # 1.0 ms in float32, so float64 gains least. Before that, the first pass
-    # decided what the closed-form cap or the start gave. On
+    # at 20 Hz). The float64 figure is before the step counts' square roots
+    # were written without a quotient of square roots (codegen/derive.py
+    # _one_sqrt): XLA:CPU had turned it into a float64 rsqrt, which LLVM cannot
+    # vectorize, and the first pass took 5.9 ms for 28 672 elements against
+    # 2.0 ms after (1.0 ms in float32); the vmapped float64 range then took
+    # 13.9 ms. Before session 33 the first pass decided what the closed-form
+    # cap or the start gave. On
     # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
     # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
     # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel

@@ -72,7 +72,7 @@ def rebound_floor(margin, step_jerk, n):
 
 def rebound_floor_steps_real(margin, step_jerk):
     """Real-valued number of careful-return steps for the rebound floor (take the ceiling)."""
-    n = (1/2)*(-1 + jnp.sqrt(8*margin + step_jerk)/jnp.sqrt(step_jerk))
+    n = (1/2)*(jnp.sqrt(8*margin/step_jerk + 1) - 1)
     return n
 
 
@@ -85,7 +85,7 @@ def brake_floor(v_lim, step_jerk, dt, n):
 
 def brake_floor_steps_real(v_lim, step_jerk, dt):
     """Real-valued number of careful-return steps for the brake floor (take the ceiling)."""
-    n = -1 + jnp.sqrt(dt*step_jerk - 2*v_lim)/(jnp.sqrt(dt)*jnp.sqrt(step_jerk))
+    n = jnp.sqrt(1 - 2*v_lim/(dt*step_jerk)) - 1
     return n
 
 

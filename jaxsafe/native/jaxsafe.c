@@ -77,7 +77,7 @@ static inline double jsg_rebound_floor(double margin, double step_jerk, double n
 
 /* Real-valued number of careful-return steps for the rebound floor (take the ceiling). */
 static inline double jsg_rebound_floor_steps_real(double margin, double step_jerk) {
-    return (1.0/2.0)*(-1 + sqrt(8*margin + step_jerk)/sqrt(step_jerk));
+    return (1.0/2.0)*(sqrt(8*margin/step_jerk + 1) - 1);
 }
 
 /* Braking magnitude b whose worst rebound (dt * b, then a careful return of n steps) just keeps v >= v_lim (v_lim < 0). */
@@ -88,7 +88,7 @@ static inline double jsg_brake_floor(double v_lim, double step_jerk, double dt, 
 
 /* Real-valued number of careful-return steps for the brake floor (take the ceiling). */
 static inline double jsg_brake_floor_steps_real(double v_lim, double step_jerk, double dt) {
-    return -1 + sqrt(dt*step_jerk - 2*v_lim)/(sqrt(dt)*sqrt(step_jerk));
+    return sqrt(1 - 2*v_lim/(dt*step_jerk)) - 1;
 }
 
 /* Coefficients (qa, qb, qc) of qa x1^2 + qb x1 + qc = 0 where the velocity peak reaches v_top, the crossing setpoint is the fixed a_floor < 0 (the acceleration floor): the peak of the crossing interval x1 > 0 -> a_floor. */
