@@ -45,8 +45,9 @@ from jaxsafe.certificates import (
 )
 from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
-__all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "check_solver", "solver_of",
-           "search_bounds", "solve", "upper_end", "compacted", "flattened_batch"]
+__all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTION",
+           "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
+           "gathered", "flattened_batch"]
 
 
 class Solver(NamedTuple):
@@ -69,10 +70,12 @@ class Solver(NamedTuple):
         joints, :mod:`jaxsafe.blockwise`), ``"interpret"`` (that kernel in
         Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
         lowered for a CUDA GPU, ``"xla"`` elsewhere).
-      compact: under ``jax.vmap``, the XLA program flattens the batch into one
-        solve and runs the root finder only where the closed-form cap or the
-        start does not give the end (:func:`_vmappable_solver`).
-      chunk: elements per compacted chunk, an int >= 1.
+      compact: under ``jax.vmap`` and for unbatched calls of at least
+        ``COMPACT_MIN_ELEMENTS`` elements, the XLA program flattens the batch
+        into one solve and runs the root finder only where the cap or the
+        closed form does not give the end (:func:`_vmappable_solver`).
+      chunk: elements per chunk where a collapsed range's end is chosen
+        (:func:`compacted`), an int >= 1.
       closed_form: take the closed-form end where it applies
         (:func:`jaxsafe.certificates.velocity_root`) instead of the root
         finder's: ``True``, ``False``, or ``None``, in the XLA program but not
@@ -132,36 +135,32 @@ class Solver(NamedTuple):
     # process (ahead of time), set "pallas".
     kernel: str = "auto"
 
-    # Vmapped calls (environments stepped by jax.vmap, 7 joints per copy): the XLA
-    # program flattens the batch into the elements of one solve and compacts it
+    # Vmapped calls (environments stepped by jax.vmap, 7 joints per copy) and
+    # unbatched calls of at least COMPACT_MIN_ELEMENTS elements: the XLA program
+    # flattens the batch into the elements of one solve and compacts it
     # (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
     # residuals per element) decides every side whose end is the cap or the
-    # closed form; only the rest run the whole solve, gathered into chunks of
-    # ``chunk`` elements (:func:`compacted`, a loop over the chunks they fill).
-    # Before session 33 the first pass was the whole solve but the root finder
-    # (four residuals): the vmapped range, 4096 copies x 7 at 4 Hz, took 10.9
-    # against 7.0 ms now in float32 and 53.7 against 30.5 ms in float64 (2-core
-    # AMD EPYC, scratch timing, one process each; 8.7 / 6.1 and 50.8 / 26.0 ms
-    # at 20 Hz). The float64 figure is before the step counts' square roots
-    # were written without a quotient of square roots (codegen/derive.py
-    # _one_sqrt): XLA:CPU had turned it into a float64 rsqrt, which LLVM cannot
-    # vectorize, and the first pass took 5.9 ms for 28 672 elements against
-    # 2.0 ms after (1.0 ms in float32); the vmapped float64 range then took
-    # 13.9 ms. Before session 33 the first pass decided what the closed-form
-    # cap or the start gave. On
-    # reachable iiwa states (benchmarks/throughput.py's) the search runs on 1.0 /
-    # 0.84 / 0.59 / 0.22 / 0.10 / 0.0 of the sides at 1 / 2.5 / 4 / 10 / 20 /
-    # 240 Hz. The kinematic velocity task, 2048 environments (2-core Intel
-    # Xeon, session 25, benchmarks/env_throughput.py against its --plain peer,
+    # closed form; the rest, where they fit a buffer of COMPACT_FRACTION of the
+    # elements, are gathered into it and run the whole solve there
+    # (:func:`gathered`); else the plain program runs on every element. On
+    # reachable iiwa states (benchmarks/throughput.py's) the root finder runs
+    # on 94 / 63 / 9.2 / 1.4 / 0.03 % of the upper sides at 1 / 2.5 / 4 / 10 /
+    # 20 Hz (float64, session 33). The range on 4096 x 7 such states, float32 /
+    # float64 (scratch timing, 2-core AMD EPYC, session 33): 7.2 / 12.6 ms at
+    # 4 Hz and 20 Hz against 15.6 / 29.1 ms for the plain program; at 1 Hz,
+    # where the buffer does not suffice, 17.5 / 38.1 against 15.0 / 28.8 ms;
+    # compiled in 17 to 22 s against 8 to 10 s.
+    # Before session 33 only vmapped calls compacted: the first pass was the
+    # whole solve but the root finder (four residuals) and the rest ran in a
+    # loop over chunks of ``chunk`` elements (:func:`compacted`), each chunk on
+    # one core; the vmapped range took 10.9 / 53.7 ms at 4 Hz. The kinematic
+    # velocity task, 2048 environments (2-core Intel Xeon, session 25,
+    # benchmarks/env_throughput.py against its --plain peer,
     # results/env_throughput_cpu_vmap_s25*.md): 1.38e5 against 2.17e4 decision
-    # steps/s at 20 Hz, compiled in 33 against 62 s; scratch runs on a shared
-    # machine: 8.5e4 against 2.8e4 at 4 Hz, 2.2e5 against 2.6e4 at 240 Hz.
-    # Unbatched calls keep the plain program: the chunks run on one core, and on
-    # 4096 x 7 float32 states the compacted solve took 18.3 against 26.6 ms at
-    # 20 Hz but 41.8 against 26.2 ms at 4 Hz, and compiled slower (20 to 26
-    # against 13 to 16 s), which a test suite pays in every program.
+    # steps/s at 20 Hz with that compaction.
     compact: bool = True
-    chunk: int = 1024  # elements per chunk: each chunk is one fused kernel
+    # Elements per chunk of the recovery choice's compacted loop (ranges.py).
+    chunk: int = 1024
 
     # The closed-form end skips the root finder where it is taken: in the C
     # path (the loop stops), under jax.vmap (compacted: only the rest search)
@@ -176,6 +175,21 @@ class Solver(NamedTuple):
 
 
 KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
+
+# Unbatched calls compact (as vmapped ones do) from this many elements up
+# (Solver, compact): below it the time saved is small against the compile time
+# it costs (17 to 22 s against 8 to 10 s for the range at 4096 x 7, both
+# programs compiled), which the test suite pays in every program.
+COMPACT_MIN_ELEMENTS = 8192
+
+# The buffer of the compacted solve, as a fraction of the elements (Solver,
+# compact): 4 Hz and up fit with room (9.2% of the sides search at 4 Hz).
+# Where more search, the plain program runs on all elements instead (a cond:
+# both are compiled). A loop over chunks of 1024 instead (:func:`compacted`)
+# ran each chunk on one core: 13.2 against 6.9 ms for 28 672 float32
+# elements in 7 chunks against the plain program (2-core AMD EPYC, session 33;
+# equal on one core).
+COMPACT_FRACTION = 1 / 8
 DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
 
 
@@ -240,7 +254,8 @@ def solve(side: Side, dt, pos, vel, acc, solver: Solver):
 
     def xla(*operands):
         if solver.compact:
-            return _vmappable_solver(solver, False)(*operands)
+            large = pos.shape[0] >= COMPACT_MIN_ELEMENTS
+            return _vmappable_solver(solver, large)(*operands)
         return _solve_elementwise(*operands, solver=solver)
 
     if kernel == "xla":
@@ -414,6 +429,27 @@ def compacted(mask, operands, fn, default, chunk: int):
     return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
 
 
+def gathered(mask, operands, fn, default, size: int):
+    """``fn(*operands)`` where ``mask``, ``default`` elsewhere, for at most
+    ``size`` masked elements (a static int; where more are masked, those past
+    the first ``size`` keep ``default``).
+
+    ``fn`` is elementwise over 1-D operands of one length and returns one
+    array. The masked elements are gathered into buffers of ``size``
+    elements, ``fn`` runs once on them (one kernel, on every core), and the
+    results are scattered back. Gathered back instead (each element taking
+    its rank's result), the range took 6.5 against 1.6 ms for 28 672 float32
+    elements, 3 584 of them masked (2-core AMD EPYC, session 33).
+    """
+    # rank[i]: the position of element i among the masked (see compacted).
+    rank = jax.lax.optimization_barrier(jnp.cumsum(mask.astype(jnp.int32)) - 1)
+    # sel[k]: the element of rank k; n (dropped when scattered) past the count.
+    ranks = jnp.arange(size, dtype=jnp.int32)
+    sel = jnp.searchsorted(rank, ranks, side="left", method="scan").astype(jnp.int32)
+    sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
+    return default.at[sel].set(fn(*sub), mode="drop")
+
+
 @functools.cache  # one per (solver, compact): a custom_vmap made once is traced once
 def _vmappable_solver(solver: Solver, compact: bool):
     """:func:`_solve_elementwise` as a function of ``(side, dt, pos, vel, acc)``
@@ -421,7 +457,8 @@ def _vmappable_solver(solver: Solver, compact: bool):
     elementwise) and compacts (:func:`compacted`): an environment stepped
     by ``jax.vmap`` then computes its 7 joints' ranges in one compacted solve
     over all copies. Unbatched, it is the plain program (``compact=False``)
-    or the compacted one (``compact=True``, what the vmap rule calls). Its
+    or the compacted one (``compact=True``: what the vmap rule calls, and
+    :func:`solve` for large unbatched calls). Its
     derivative is that of the plain program (reached only at second order:
     the first-order tangent of an end comes from :func:`upper_end`'s rule).
     """
@@ -446,7 +483,15 @@ def _vmappable_solver(solver: Solver, compact: bool):
             x, infeasible, _ = _solve_elementwise(*o, solver=solver)
             return _one_kernel(jnp.where(infeasible, jnp.inf, x))
 
-        m = compacted(run, operands, rest, first, solver.chunk)
+        # The elements that search are gathered into one buffer of a fixed
+        # fraction of all (COMPACT_FRACTION); where more search, the plain
+        # program runs on all elements instead.
+        n = first.shape[0]
+        size = max(1, int(np.ceil(COMPACT_FRACTION * n)))
+        m = jax.lax.cond(
+            jnp.sum(run) <= size,
+            lambda: gathered(run, operands, rest, first, size),
+            lambda: jnp.where(run, rest(*operands), first))
         infeasible = m == jnp.inf
         x = jnp.where(infeasible, bounds(side, acc)[0], m)
         # case is used only by the derivative rule of upper_end (the primal
