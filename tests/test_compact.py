@@ -1,5 +1,6 @@
-"""Vmapped ranges (jaxsafe.Solver.compact): one compacted solve over the whole
-batch gives the ranges, flags and gradients of the plain program."""
+"""Compacted ranges (jaxsafe.Solver.compact): vmapped calls and large
+unbatched calls, one compacted solve over the whole batch, give the ranges,
+flags and gradients of the plain program."""
 
 import jax
 import jax.numpy as jnp
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 import jaxsafe as js
+from jaxsafe import certificates, search
 
 DT = 0.05  # 20 Hz: a minority of the sides search, so both paths matter
 LIM = js.JointLimits.iiwa7(DT)
@@ -27,15 +29,18 @@ def states():
     return tuple(np.asarray(x).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
 
 
-def _per_copy(p, v, a):  # one environment's 7 joints
-    return js.safe_acceleration_range_with_status(LIM, DT, p, v, a)
+PLAIN = js.Solver(compact=False)
+
+
+def _per_copy(p, v, a, solver=None):  # one environment's 7 joints
+    return js.safe_acceleration_range_with_status(LIM, DT, p, v, a, solver=solver)
 
 
 def test_vmapped_ranges_match_the_plain_program(states):
     """Nested vmaps (41 x 32 copies), limits unbatched: the ends and flags of
     one plain call on all the states."""
     pos, vel, acc = states
-    lo, hi, status = (np.asarray(x) for x in _per_copy(pos, vel, acc))
+    lo, hi, status = (np.asarray(x) for x in _per_copy(pos, vel, acc, PLAIN))
     nested = jax.vmap(jax.vmap(_per_copy))
     vlo, vhi, vstatus = (np.asarray(x).reshape(-1, 7)
                          for x in nested(*(x.reshape(-1, 32, 7) for x in states)))
@@ -61,3 +66,61 @@ def test_vmapped_gradients_match_the_plain_program(states):
     g_plain = np.asarray(jax.grad(lambda p: width(p, vel, acc))(pos))
     assert np.isfinite(g).all()
     np.testing.assert_allclose(g, g_plain, rtol=1e-9, atol=1e-9)
+
+
+def test_gathered_runs_fn_on_the_masked_elements_only():
+    """search.gathered: fn's values where masked (up to size of them), the
+    default elsewhere and past the first size masked; fn sees only gathered
+    elements."""
+    x = jnp.arange(10.0)
+    mask = jnp.array([0, 1, 1, 0, 0, 1, 0, 1, 0, 0], bool)
+    seen = []
+
+    def fn(v):
+        seen.append(v.shape)
+        return v * 10.0
+
+    out = np.asarray(search.gathered(mask, (x,), fn, -x, 4))
+    np.testing.assert_array_equal(out, np.where(mask, 10.0 * np.arange(10), -np.arange(10)))
+    assert seen == [(4,)]
+    short = np.asarray(search.gathered(mask, (x,), fn, -x, 2))
+    np.testing.assert_array_equal(short, [0, 10, 20, -3, -4, -5, -6, -7, -8, -9])
+
+
+# 1 Hz (the plain program's branch) is marked slow: each case compiles both
+# programs of a large range, about 30 s alone on the 2-core CPU.
+@pytest.mark.parametrize("freq", [4.0, pytest.param(1.0, marks=pytest.mark.slow)])
+def test_large_unbatched_calls_match_the_plain_program(freq):
+    """At least COMPACT_MIN_ELEMENTS joints in one unbatched call: the
+    compacted solve, through its buffer at 4 Hz (few sides search) and
+    through the plain program at 1 Hz (most do), gives the plain program's
+    ends and flags."""
+    dt = 1.0 / freq
+    lim = js.JointLimits.iiwa7(dt)
+    batch = 40
+    steps = -(-search.COMPACT_MIN_ELEMENTS // (7 * batch))
+    z = jnp.zeros((batch, 7))
+    acts = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, 7), minval=-1, maxval=1)
+    tr = jax.jit(lambda a: js.rollout(lim, dt, z, z, z, a))(acts)
+    pos, vel, acc = (jnp.asarray(x[1:]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
+    assert pos.size >= search.COMPACT_MIN_ELEMENTS - 7 * batch
+    pos, vel, acc = (jnp.concatenate([x, x[:batch]]) for x in (pos, vel, acc))
+    assert pos.size >= search.COMPACT_MIN_ELEMENTS
+
+    def rng(solver):
+        return jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
+            lim, dt, p, v, a, solver=solver))(pos, vel, acc)
+
+    lo, hi, status = (np.asarray(x) for x in rng(None))
+    plo, phi, pstatus = (np.asarray(x) for x in rng(PLAIN))
+    # the premise: the upper sides the first pass leaves undecided fit the
+    # buffer at 4 Hz, not at 1 Hz
+    upper = certificates.sides(lim, dt, pos.dtype)[0]
+    upper = certificates.Side(*(jnp.broadcast_to(f, pos.shape).reshape(-1) for f in upper))
+    first = search._first_ends(upper, jnp.full(pos.size, dt), pos.reshape(-1), vel.reshape(-1),
+                               acc.reshape(-1), solver=js.Solver())
+    undecided = float(jnp.mean(jnp.isnan(first)))
+    assert (undecided <= search.COMPACT_FRACTION) == (freq == 4.0), undecided
+    np.testing.assert_array_equal(status, pstatus)
+    np.testing.assert_allclose(lo, plo, rtol=0, atol=ATOL)
+    np.testing.assert_allclose(hi, phi, rtol=0, atol=ATOL)
