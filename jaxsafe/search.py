@@ -45,7 +45,7 @@ from jaxsafe.certificates import (
 )
 from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
-__all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTION",
+__all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
            "gathered", "flattened_batch"]
 
@@ -140,8 +140,8 @@ class Solver(NamedTuple):
     # flattens the batch into the elements of one solve and compacts it
     # (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
     # residuals per element) decides every side whose end is the cap or the
-    # closed form; the rest, where they fit a buffer of COMPACT_FRACTION of the
-    # elements, are gathered into it and run the whole solve there
+    # closed form; the rest, where they fit a buffer (COMPACT_FRACTIONS of the
+    # elements), are gathered into it and run the whole solve there
     # (:func:`gathered`); else the plain program runs on every element. On
     # reachable iiwa states (benchmarks/throughput.py's) the root finder runs
     # on 94 / 63 / 9.2 / 1.4 / 0.03 % of the upper sides at 1 / 2.5 / 4 / 10 /
@@ -182,14 +182,20 @@ KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
 # programs compiled), which the test suite pays in every program.
 COMPACT_MIN_ELEMENTS = 8192
 
-# The buffer of the compacted solve, as a fraction of the elements (Solver,
-# compact): 4 Hz and up fit with room (9.2% of the sides search at 4 Hz).
-# Where more search, the plain program runs on all elements instead (a cond:
-# both are compiled). A loop over chunks of 1024 instead (:func:`compacted`)
-# ran each chunk on one core: 13.2 against 6.9 ms for 28 672 float32
-# elements in 7 chunks against the plain program (2-core AMD EPYC, session 33;
-# equal on one core).
-COMPACT_FRACTION = 1 / 8
+# The buffers of the compacted solve, as fractions of the elements (Solver,
+# compact): the smallest that holds every undecided element is used (a
+# switch: every size is compiled, and the plain program over all elements,
+# used where none holds them). 1/8 holds the reachable states of
+# benchmarks/throughput.py at 4 Hz and up (9.2% of the sides search at 4 Hz);
+# the kinematic velocity task at 4 Hz needs 1/4 (2048 envs, 2-core AMD EPYC,
+# session 33, benchmarks/env_throughput.py: 1.99e5 decision steps/s with 1/8
+# alone, 3.92e5 with 1/4 alone, 3.71e5 with both, 2.84e5 before session 33;
+# compiled in 24 / 23 / 32 s against 15 s). The range on 4096 x 7 float32
+# states at 4 Hz: 5.9 / 9.1 / 7.2 ms. A loop over chunks of 1024 instead
+# (:func:`compacted`) ran each chunk on one core: 13.2 against 6.9 ms for
+# 28 672 float32 elements in 7 chunks against the plain program (2-core AMD
+# EPYC, session 33; equal on one core).
+COMPACT_FRACTIONS = (1 / 8, 1 / 4)
 DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
 
 
@@ -483,15 +489,16 @@ def _vmappable_solver(solver: Solver, compact: bool):
             x, infeasible, _ = _solve_elementwise(*o, solver=solver)
             return _one_kernel(jnp.where(infeasible, jnp.inf, x))
 
-        # The elements that search are gathered into one buffer of a fixed
-        # fraction of all (COMPACT_FRACTION); where more search, the plain
-        # program runs on all elements instead.
+        # The elements that search are gathered into the smallest buffer
+        # that holds them (COMPACT_FRACTIONS of all); where none does, the
+        # plain program runs on all elements instead.
         n = first.shape[0]
-        size = max(1, int(np.ceil(COMPACT_FRACTION * n)))
-        m = jax.lax.cond(
-            jnp.sum(run) <= size,
-            lambda: gathered(run, operands, rest, first, size),
-            lambda: jnp.where(run, rest(*operands), first))
+        sizes = sorted({max(1, int(np.ceil(f * n))) for f in COMPACT_FRACTIONS})
+        count = jnp.sum(run)
+        branches = [functools.partial(gathered, run, operands, rest, first, size)
+                    for size in sizes]
+        branches.append(lambda: jnp.where(run, rest(*operands), first))
+        m = jax.lax.switch(sum((count > size).astype(jnp.int32) for size in sizes), branches)
         infeasible = m == jnp.inf
         x = jnp.where(infeasible, bounds(side, acc)[0], m)
         # case is used only by the derivative rule of upper_end (the primal

@@ -92,7 +92,7 @@ def test_gathered_runs_fn_on_the_masked_elements_only():
 @pytest.mark.parametrize("freq", [4.0, pytest.param(1.0, marks=pytest.mark.slow)])
 def test_large_unbatched_calls_match_the_plain_program(freq):
     """At least COMPACT_MIN_ELEMENTS joints in one unbatched call: the
-    compacted solve, through its buffer at 4 Hz (few sides search) and
+    compacted solve, through a buffer at 4 Hz (few sides search) and
     through the plain program at 1 Hz (most do), gives the plain program's
     ends and flags."""
     dt = 1.0 / freq
@@ -120,7 +120,7 @@ def test_large_unbatched_calls_match_the_plain_program(freq):
     first = search._first_ends(upper, jnp.full(pos.size, dt), pos.reshape(-1), vel.reshape(-1),
                                acc.reshape(-1), solver=js.Solver())
     undecided = float(jnp.mean(jnp.isnan(first)))
-    assert (undecided <= search.COMPACT_FRACTION) == (freq == 4.0), undecided
+    assert (undecided <= max(search.COMPACT_FRACTIONS)) == (freq == 4.0), undecided
     np.testing.assert_array_equal(status, pstatus)
     np.testing.assert_allclose(lo, plo, rtol=0, atol=ATOL)
     np.testing.assert_allclose(hi, phi, rtol=0, atol=ATOL)
