@@ -444,8 +444,9 @@ def gathered(mask, operands, fn, default, size: int):
     array. The masked elements are gathered into buffers of ``size``
     elements, ``fn`` runs once on them (one kernel, on every core), and the
     results are scattered back. Gathered back instead (each element taking
-    its rank's result), the range took 6.5 against 1.6 ms for 28 672 float32
-    elements, 3 584 of them masked (2-core AMD EPYC, session 33).
+    its rank's result), this took 6.5 against 1.6 ms with the solve as ``fn``
+    on 28 672 float32 elements, 3 584 of them masked (2-core AMD EPYC,
+    session 33).
     """
     # rank[i]: the position of element i among the masked (see compacted).
     rank = jax.lax.optimization_barrier(jnp.cumsum(mask.astype(jnp.int32)) - 1)
@@ -587,7 +588,7 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     # states inside the float32 margin band reach. A closed-form end
     # (:func:`_closed_form_end`) is the end wherever it is taken, like a cap
     # accepted at the lowest target.
-    low_target = (0.5 - SEARCH_MARGIN) * tol
+    low_target = _lowest_target(pos.dtype)
     closed, x_c = jnp.zeros_like(bracketed), cap
     if solver.closed_form is not False:
         closed, x_c = _closed_form_end(side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap)
@@ -607,6 +608,13 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     return x, infeasible, case
 
 
+def _lowest_target(dtype) -> float:
+    """The search target at the lowest level, tol / 2 (outside the float32
+    margin band): ``(0.5 - SEARCH_MARGIN) * FEASIBILITY_TOL``. What is
+    accepted there is accepted at every level."""
+    return (0.5 - SEARCH_MARGIN) * FEASIBILITY_TOL[np.dtype(dtype)]
+
+
 def _first_ends(side: Side, dt, pos, vel, acc, solver: Solver):
     """The end of :func:`_solve_elementwise` where it needs neither the
     bottom's nor the tail's residual, NaN elsewhere: the cap where it is
@@ -615,7 +623,7 @@ def _first_ends(side: Side, dt, pos, vel, acc, solver: Solver):
     (:func:`_closed_form_end`). Neither is ever flagged. Two residuals per
     element (the cap's and the closed form's) against four before the root
     finder in the whole solve."""
-    low_target = (0.5 - SEARCH_MARGIN) * FEASIBILITY_TOL[np.dtype(pos.dtype)]
+    low_target = _lowest_target(pos.dtype)
     bottom, top, cap = search_bounds(side, dt, pos, vel, acc)
 
     def parts(x):
@@ -652,7 +660,7 @@ def _closed_form_end(side: Side, dt, pos, vel, acc, parts, bottom, top, cap, r_c
     1.4x the time.
     """
     dtype = np.dtype(vel.dtype)
-    low_target = (0.5 - SEARCH_MARGIN) * FEASIBILITY_TOL[dtype]
+    low_target = _lowest_target(dtype)
     x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
                                CLOSED_FORM_RTOL[dtype])
     above_tail = x_c > jnp.clip(velocity_tail(side, dt, pos, vel, acc), bottom, top)
