@@ -163,9 +163,9 @@ class Solver(NamedTuple):
     chunk: int = 1024
 
     # The closed-form end skips the root finder where it is taken: in the C
-    # path (the loop stops), under jax.vmap (compacted: only the rest search)
-    # and in the XLA program of unbatched calls (where every element runs the
-    # iterations anyway, so it gains nothing and costs a residual there: 1.86e6
+    # path (the loop stops), in compacted calls (only the rest search) and in
+    # the plain XLA program of small unbatched calls (where every element runs
+    # the iterations anyway, so it gains nothing and costs a residual there: 1.86e6
     # against 1.94e6 joint evaluations per second, float32, 4096 x 7 at 4 Hz,
     # 2-core AMD EPYC, session 32). None keeps it out of the Pallas kernel,
     # where every block runs the iterations too: there it ran at 0.79x (6.3e8
