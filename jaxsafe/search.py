@@ -589,9 +589,8 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     # (:func:`_closed_form_end`) is the end wherever it is taken, like a cap
     # accepted at the lowest target.
     low_target = _lowest_target(pos.dtype)
-    closed, x_c = jnp.zeros_like(bracketed), cap
-    if solver.closed_form is not False:
-        closed, x_c = _closed_form_end(side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap)
+    closed, x_c = _closed_form_end(solver, side, dt, pos, vel, acc, parts, bottom, top, cap,
+                                   r_cap)
     infeasible = (r_bot > flag_tol) & (r_cap > low_target) & ~closed
     cap_ok = g_cap <= 0
     case = jnp.where(cap_ok, jnp.where(cap >= top, 1, 0),
@@ -630,16 +629,15 @@ def _first_ends(side: Side, dt, pos, vel, acc, solver: Solver):
         return residual_parts(side, dt, pos, vel, acc, x)
 
     r_cap = largest(parts(cap))
-    first = jnp.where(r_cap <= low_target, cap, jnp.nan)
-    if solver.closed_form is not False:
-        closed, x_c = _closed_form_end(side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap)
-        first = jnp.where(closed, x_c, first)
-    return first
+    closed, x_c = _closed_form_end(solver, side, dt, pos, vel, acc, parts, bottom, top, cap,
+                                   r_cap)
+    return jnp.where(closed, x_c, jnp.where(r_cap <= low_target, cap, jnp.nan))
 
 
-def _closed_form_end(side: Side, dt, pos, vel, acc, parts, bottom, top, cap, r_cap):
+def _closed_form_end(solver: Solver, side: Side, dt, pos, vel, acc, parts, bottom, top, cap,
+                     r_cap):
     """``(closed, x)``: where ``closed``, the closed-form end ``x`` of
-    :func:`_solve_elementwise` (:class:`Solver`, ``closed_form``).
+    :func:`_solve_elementwise`; nowhere where ``solver.closed_form`` is False.
 
     ``x`` is the closed-form root of the velocity part (velocity_root) for
     the lowest target, ``(0.5 - SEARCH_MARGIN) * tol``, less half its
@@ -659,6 +657,8 @@ def _closed_form_end(side: Side, dt, pos, vel, acc, parts, bottom, top, cap, r_c
     target (session 32) it split the kernel, and the unbatched range took
     1.4x the time.
     """
+    if solver.closed_form is False:
+        return jnp.zeros(jnp.shape(cap), bool), cap
     dtype = np.dtype(vel.dtype)
     low_target = _lowest_target(dtype)
     x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
