@@ -25,6 +25,7 @@ from jaxsafe.certificates import Side, residual, sides
 from jaxsafe.kinematics import step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
 from jaxsafe.search import (
+    COMPACT_MIN_ELEMENTS,
     DEFAULT_SOLVER,
     Solver,
     compacted,
@@ -167,11 +168,52 @@ def _range_with_status(limits: JointLimits, dt, pos, vel, acc, solver: Solver = 
     return _range_from_sides(upper, lower, dt, pos, vel, acc, solver)
 
 
-def _ends_per_side(upper: Side, lower: Side, dt, state, mirrored, solver: Solver):
-    """``(hi, -lo, hi flagged, lo flagged)`` from an unrolled solve per side
-    (``state``: ``(pos, vel, acc)``; ``mirrored``: its negation, for the lower side)."""
-    hi, bad_hi = upper_end(solver, upper, dt, *state)
-    neg_lo, bad_lo = upper_end(solver, lower, dt, *mirrored)
+def _paired(upper: Side, lower: Side, dt, pos, vel, acc):
+    """Both sides' operands as one solve's: ``(side, dt, pos, vel, acc)``
+    of twice the length, the lower side's (the mirrored state) after the
+    upper side's. Materialized (a barrier): a concatenation fused into the
+    solve is re-selected at every use of its operand."""
+    cat = lambda up, low: jnp.concatenate([up, low])  # noqa: E731
+    return jax.lax.optimization_barrier(
+        (jax.tree_util.tree_map(cat, upper, lower), cat(dt, dt), cat(pos, -pos),
+         cat(vel, -vel), cat(acc, -acc)))
+
+
+def _pair_ends(side: Side, dt, pos, vel, acc, solver: Solver, copies: int = 1):
+    """``(hi, -lo, hi flagged, lo flagged)`` from ``copies`` sets of
+    :func:`_paired` operands laid end to end (each copy's upper side, then
+    its lower side); each output holds the copies' joints in that order.
+
+    One solve over both sides where the loop is rolled or the solve compacts
+    (at least ``COMPACT_MIN_ELEMENTS`` elements over both sides); else the
+    unrolled plain program, a solve per side.
+
+    One solve holds the program's solve once instead of twice: half its
+    size, with the same values bit for bit where the loop is rolled
+    (``tests/test_api.py``). Rolled, compiles measured on the 2-core Intel
+    Xeon, session 23: a tiny 2-device training (the settings of
+    ``tests/test_train.py``) 114 s against 204 s; the range alone on 4096 x 7
+    reachable 4 Hz states 4.0 / 4.2 s against 6.2 / 5.6 s (float32 / float64,
+    ``benchmarks/solver_variants.py``, results ``solver_variants_cpu_s23*``).
+    Compacted, it is one first pass and one buffer for both sides: the range
+    on 4096 x 7 reachable 4 Hz states compiled in 17 s against 33 s, at
+    3.64e6 against 3.73e6 float32 joint evaluations per second
+    (``benchmarks/throughput.py``, 2-core AMD EPYC, session 34). The plain
+    unrolled program over both sides in one ran at half the speed of a solve
+    per side (9.9e5 against 1.9e6 float32 joint evaluations per second at
+    512 x 7, 4.4e5 against 8.3e5 in float64 at 64 x 7, same run): XLA:CPU
+    runs the two sides' kernels on two cores at once.
+    """
+    def half(v, k):  # side k (0 upper, 1 lower) of every copy
+        return v.reshape(copies, 2, -1)[:, k].reshape(-1)
+
+    operands = (side, dt, pos, vel, acc)
+    if not solver.unroll or (solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS):
+        ends, bad = upper_end(solver, *operands)
+        ends, bad = jax.lax.optimization_barrier(jnp.stack([ends, bad]))
+        return half(ends, 0), half(ends, 1), half(bad, 0), half(bad, 1)
+    hi, bad_hi = upper_end(solver, *jax.tree_util.tree_map(lambda v: half(v, 0), operands))
+    neg_lo, bad_lo = upper_end(solver, *jax.tree_util.tree_map(lambda v: half(v, 1), operands))
     # One array for both ends and both flags, behind a barrier: see Solver.unroll.
     # In this order: stacked as (hi, -lo, flags) the solve ran 1.8x slower
     # (scratch timing, 100 to 113 against 56 ms, 4096 x 7 float64, session 23).
@@ -180,32 +222,31 @@ def _ends_per_side(upper: Side, lower: Side, dt, state, mirrored, solver: Solver
     return hi, neg_lo, bad_hi, bad_lo
 
 
-def _both_ends_in_one_solve(upper: Side, lower: Side, dt, state, mirrored, solver: Solver):
-    """``(hi, -lo, hi flagged, lo flagged)`` from one rolled solve over both sides.
+@functools.cache  # one per (solver, copies): a custom_vmap made once is traced once
+def _vmappable_ends(solver: Solver, copies: int = 1):
+    """:func:`_pair_ends` whose vmap flattens the batch into its elements
+    (both sides' solves are elementwise): an environment stepped by
+    ``jax.vmap`` computes its joints' ranges in one solve over all copies,
+    which compacts where it is large enough (:func:`_pair_ends`). Its
+    derivative is that of :func:`_pair_ends` on the same operands."""
 
-    The lower side's (mirrored) elements follow the upper side's, so the
-    program holds the solve once instead of twice: half its size, with the
-    same values bit for bit (``tests/test_api.py``). Compiles measured on the
-    2-core Intel Xeon, session 23: a tiny 2-device training (the settings of
-    ``tests/test_train.py``) 114 s against 204 s; the range alone on 4096 x 7
-    reachable 4 Hz states 4.0 / 4.2 s against 6.2 / 5.6 s (float32 / float64,
-    ``benchmarks/solver_variants.py``, results ``solver_variants_cpu_s23*``),
-    running at 0.34 / 0.21x the unrolled range against 0.20 / 0.23x before
-    (noise of this size between runs). On random states in float64 it ran
-    1.25x slower (260 against 209 ms). The unrolled program keeps a solve
-    per side: there one solve over both ran 1.7x slower (128 against 75 ms,
-    4096 x 7 random float64 states), since XLA:CPU runs the two sides'
-    kernels on two cores at once."""
-    cat = lambda up, low: jnp.concatenate([up, low])  # noqa: E731
-    n = state[0].shape[0]
-    # Materialized first: a concatenation fused into the solve is re-selected
-    # at every use of its operand.
-    operands = jax.lax.optimization_barrier(
-        (jax.tree_util.tree_map(cat, upper, lower), cat(dt, dt),
-         *(cat(s, m) for s, m in zip(state, mirrored))))
-    ends, bad = upper_end(solver._replace(unroll=False), *operands)
-    ends, bad = jax.lax.optimization_barrier(jnp.stack([ends, bad]))
-    return ends[:n], ends[n:], bad[:n], bad[n:]
+    @jax.custom_jvp
+    @jax.custom_batching.custom_vmap
+    def ends(*operands):
+        return _pair_ends(*operands, solver=solver, copies=copies)
+
+    @ends.def_vmap
+    def _batched(axis_size, in_batched, *args):
+        outs = _vmappable_ends(solver, copies * axis_size)(
+            *flattened_batch(axis_size, in_batched, args))
+        return tuple(o.reshape(axis_size, -1) for o in outs), (True,) * 4
+
+    @ends.defjvp
+    def _jvp(primals, tangents):
+        return jax.jvp(lambda *a: _pair_ends(*a, solver=solver, copies=copies), primals,
+                       tangents)
+
+    return ends
 
 
 def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
@@ -286,9 +327,8 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
-    solve = _ends_per_side if solver.unroll else _both_ends_in_one_solve
-    hi, neg_lo, bad_hi, bad_lo = solve(upper, lower, dt, (pos_s, vel_s, acc_s),
-                                       (-pos_s, -vel_s, -acc_s), solver)
+    hi, neg_lo, bad_hi, bad_lo = _vmappable_ends(solver)(
+        *_paired(upper, lower, dt, pos_s, vel_s, acc_s))
     lo = -neg_lo
     bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
     empty = (lo > hi) & ~bad_hi & ~bad_lo

@@ -70,10 +70,10 @@ class Solver(NamedTuple):
         joints, :mod:`jaxsafe.blockwise`), ``"interpret"`` (that kernel in
         Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
         lowered for a CUDA GPU, ``"xla"`` elsewhere).
-      compact: under ``jax.vmap`` and for unbatched calls of at least
-        ``COMPACT_MIN_ELEMENTS`` elements, the XLA program flattens the batch
-        into one solve and runs the root finder only where the cap or the
-        closed form does not give the end (:func:`_vmappable_solver`).
+      compact: where a call's solve over both sides (vmapped calls: over
+        all copies) has at least ``COMPACT_MIN_ELEMENTS`` elements, the XLA
+        program runs the root finder only where the cap or the closed form
+        does not give the end (:func:`_vmappable_solver`).
       chunk: elements per chunk where a collapsed range's end is chosen
         (:func:`compacted`), an int >= 1.
       closed_form: take the closed-form end where it applies
@@ -120,7 +120,7 @@ class Solver(NamedTuple):
     # XLA:CPU split the solve into dozens of kernels and recomputed shared parts
     # for each output, 3x the work (benchmarks/throughput.py measures the result).
     # The rolled loop solves both sides in one solve
-    # (:func:`jaxsafe.ranges._both_ends_in_one_solve`).
+    # (:func:`jaxsafe.ranges._pair_ends`).
     unroll: bool | int = True
 
     # Where each side's solve runs: "xla" (the elementwise program above, fused by
@@ -135,9 +135,10 @@ class Solver(NamedTuple):
     # process (ahead of time), set "pallas".
     kernel: str = "auto"
 
-    # Vmapped calls (environments stepped by jax.vmap, 7 joints per copy) and
-    # unbatched calls of at least COMPACT_MIN_ELEMENTS elements: the XLA program
-    # flattens the batch into the elements of one solve and compacts it
+    # Calls whose solve has at least COMPACT_MIN_ELEMENTS elements: both sides
+    # of every joint in one solve (jaxsafe.ranges._pair_ends; a vmapped call,
+    # e.g. environments stepped by jax.vmap with 7 joints per copy, flattens
+    # its copies into it) that the XLA program compacts
     # (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
     # residuals per element) decides every side whose end is the cap or the
     # closed form; the rest, where they fit a buffer (COMPACT_FRACTIONS of the
@@ -149,8 +150,9 @@ class Solver(NamedTuple):
     # float64 (scratch timing, 2-core AMD EPYC, session 33): 7.2 / 12.6 ms at
     # 4 Hz and 20 Hz against 15.6 / 29.1 ms for the plain program; at 1 Hz,
     # where the buffer does not suffice, 17.5 / 38.1 against 15.0 / 28.8 ms;
-    # compiled in 17 to 22 s against 8 to 10 s.
-    # Before session 33 only vmapped calls compacted: the first pass was the
+    # compiled in 17 to 22 s against 8 to 10 s. Until session 34 each side
+    # had its own compacted solve (compiled in 33 s; vmapped calls compacted
+    # whatever their size). Before session 33 only vmapped calls compacted: the first pass was the
     # whole solve but the root finder (four residuals) and the rest ran in a
     # loop over chunks of ``chunk`` elements (:func:`compacted`), each chunk on
     # one core; the vmapped range took 10.9 / 53.7 ms at 4 Hz. The kinematic
@@ -176,10 +178,10 @@ class Solver(NamedTuple):
 
 KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
 
-# Unbatched calls compact (as vmapped ones do) from this many elements up
-# (Solver, compact): below it the time saved is small against the compile time
-# it costs (17 to 22 s against 8 to 10 s for the range at 4096 x 7, both
-# programs compiled), which the test suite pays in every program.
+# Solves compact from this many elements up (Solver, compact; a call's solve
+# holds both sides of every joint, of every copy where vmapped): below it the
+# time saved is small against the compile time it costs (17 s against 8 to
+# 10 s for the range at 4096 x 7), which the test suite pays in every program.
 COMPACT_MIN_ELEMENTS = 8192
 
 # The buffers of the compacted solve, as fractions of the elements (Solver,
@@ -461,11 +463,11 @@ def gathered(mask, operands, fn, default, size: int):
 def _vmappable_solver(solver: Solver, compact: bool):
     """:func:`_solve_elementwise` as a function of ``(side, dt, pos, vel, acc)``
     whose vmap flattens the batch into its elements (the solve is
-    elementwise) and compacts (:func:`compacted`): an environment stepped
-    by ``jax.vmap`` then computes its 7 joints' ranges in one compacted solve
-    over all copies. Unbatched, it is the plain program (``compact=False``)
-    or the compacted one (``compact=True``: what the vmap rule calls, and
-    :func:`solve` for large unbatched calls). Its
+    elementwise) and compacts (:func:`gathered`). Unbatched, it is the plain
+    program (``compact=False``) or the compacted one (``compact=True``: what
+    the vmap rule calls, and :func:`solve` for large calls). The ranges
+    reach it unbatched: their own vmap rule (``jaxsafe.ranges._vmappable_ends``)
+    flattens a vmapped call's copies first. Its
     derivative is that of the plain program (reached only at second order:
     the first-order tangent of an end comes from :func:`upper_end`'s rule).
     """

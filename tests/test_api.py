@@ -199,7 +199,7 @@ def test_acceptance_never_exceeds_the_tolerance():
 
 
 def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
-    """The rolled loop's one solve over both sides (ranges._both_ends_in_one_solve)
+    """The rolled loop's one solve over both sides (ranges._pair_ends)
     gives the ends and flags that a rolled solve of each side gives, bit for
     bit: the same elementwise program, over a longer array. States of a
     2.5 Hz bang-bang rollout (where the rolled and unrolled programs part)
@@ -221,8 +221,8 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     up, low, p, v, a, dt_ = ranges._flat_operands(pos.shape, upper, lower, pos, vel, acc,
                                                   jnp.float64(dt))
     rolled = js.Solver(unroll=False)
-    one = jax.jit(ranges._both_ends_in_one_solve, static_argnums=5)(up, low, dt_, (p, v, a),
-                                                                     (-p, -v, -a), rolled)
+    one = jax.jit(lambda *o: ranges._pair_ends(*ranges._paired(*o), solver=rolled))(
+        up, low, dt_, p, v, a)
     per_side = jax.jit(search.upper_end, static_argnums=0)
     hi, bad_hi = per_side(rolled, up, dt_, p, v, a)
     neg_lo, bad_lo = per_side(rolled, low, dt_, -p, -v, -a)

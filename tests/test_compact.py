@@ -36,14 +36,20 @@ def _per_copy(p, v, a, solver=None):  # one environment's 7 joints
     return js.safe_acceleration_range_with_status(LIM, DT, p, v, a, solver=solver)
 
 
-def test_vmapped_ranges_match_the_plain_program(states):
-    """Nested vmaps (41 x 32 copies), limits unbatched: the ends and flags of
-    one plain call on all the states."""
+@pytest.mark.parametrize("inner", [32, 3])
+def test_vmapped_ranges_match_the_plain_program(states, inner):
+    """Nested vmaps, limits unbatched: the ends and flags of one plain call
+    on all the states. 41 x 32 copies make one compacted solve over both
+    sides of all (more than COMPACT_MIN_ELEMENTS elements); 2 x 3 copies the
+    plain program, a solve per side over all copies."""
+    outer = 41 if inner == 32 else 2
+    assert (2 * 7 * outer * inner >= search.COMPACT_MIN_ELEMENTS) == (inner == 32)
+    states = tuple(x[-outer * inner:] for x in states)  # late in the rollouts
     pos, vel, acc = states
     lo, hi, status = (np.asarray(x) for x in _per_copy(pos, vel, acc, PLAIN))
     nested = jax.vmap(jax.vmap(_per_copy))
     vlo, vhi, vstatus = (np.asarray(x).reshape(-1, 7)
-                         for x in nested(*(x.reshape(-1, 32, 7) for x in states)))
+                         for x in nested(*(x.reshape(-1, inner, 7) for x in states)))
     # the premise: some sides search (the end lies below the jerk/acceleration
     # top) and most do not
     top = np.minimum(acc + np.asarray(LIM.jerk_max) * DT, np.asarray(LIM.acc_max))
