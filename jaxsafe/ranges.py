@@ -25,10 +25,10 @@ from jaxsafe.certificates import Side, residual, sides
 from jaxsafe.kinematics import step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
 from jaxsafe.search import (
-    COMPACT_MIN_ELEMENTS,
     DEFAULT_SOLVER,
     Solver,
     compacted,
+    compacts,
     flattened_batch,
     solver_of,
     upper_end,
@@ -184,9 +184,13 @@ def _pair_ends(side: Side, dt, pos, vel, acc, solver: Solver, copies: int = 1):
     :func:`_paired` operands laid end to end (each copy's upper side, then
     its lower side); each output holds the copies' joints in that order.
 
-    One solve over both sides where the loop is rolled or the solve compacts
-    (at least ``COMPACT_MIN_ELEMENTS`` elements over both sides); else the
-    unrolled plain program, a solve per side.
+    One solve over both sides where the loop is rolled or the XLA program
+    compacts it (:func:`jaxsafe.search.compacts`: at least
+    ``COMPACT_MIN_ELEMENTS`` elements over both sides); else a solve per
+    side: the unrolled plain program, or the Pallas kernel, where one solve
+    over both ran at 0.95x (7.6e8 against 8.0e8 float32 joint evaluations
+    per second at 4194304 x 7, H100, ``benchmarks/throughput.py``, session
+    34: the concatenated operands cost memory traffic).
 
     One solve holds the program's solve once instead of twice: half its
     size, with the same values bit for bit where the loop is rolled
@@ -208,7 +212,7 @@ def _pair_ends(side: Side, dt, pos, vel, acc, solver: Solver, copies: int = 1):
         return v.reshape(copies, 2, -1)[:, k].reshape(-1)
 
     operands = (side, dt, pos, vel, acc)
-    if not solver.unroll or (solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS):
+    if not solver.unroll or compacts(solver, pos.shape[0]):
         ends, bad = upper_end(solver, *operands)
         ends, bad = jax.lax.optimization_barrier(jnp.stack([ends, bad]))
         return half(ends, 0), half(ends, 1), half(bad, 0), half(bad, 1)

@@ -250,6 +250,14 @@ def search_bounds(side: Side, dt, pos, vel, acc):
     return bottom, top, cap
 
 
+def compacts(solver: Solver, n: int) -> bool:
+    """Whether :func:`solve` runs ``n`` elements as the compacted XLA program
+    in this process: ``solver.compact``, at least ``COMPACT_MIN_ELEMENTS``
+    elements, and a kernel that resolves to ``"xla"`` (:func:`_has_cuda`)."""
+    xla = solver.kernel == "xla" or (solver.kernel == "auto" and not _has_cuda())
+    return solver.compact and xla and n >= COMPACT_MIN_ELEMENTS
+
+
 def solve(side: Side, dt, pos, vel, acc, solver: Solver):
     """Largest setpoint the search returns: ``(x, infeasible, case)``; case 0 a
     root (or a cap) at the search target, 1 the top, 2 the bottom (flagged),
