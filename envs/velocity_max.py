@@ -76,9 +76,9 @@ def default_config() -> dict[str, Any]:
     CPU, and about 5 500 unrolled while sharing it with a test run (session
     22). False compiles faster inside brax's scans (142 against 283 s to the
     smoke run's first evaluation; the tests' tiny trainings, mostly compile,
-    239 s against 342 s). ``solver_compact``: under brax's vmap, one solve
-    over all environments, compacted from 586 of them up (8192 elements over
-    both sides of 7 joints; :class:`jaxsafe.Solver`'s ``compact``; False is
+    239 s against 342 s). ``solver_compact``: under brax's vmap, a solve
+    per side over all environments, compacted from 1171 of them up (8192
+    elements of 7 joints; :class:`jaxsafe.Solver`'s ``compact``; False is
     ``benchmarks/env_throughput.py --plain``'s peer).
     """
     return {

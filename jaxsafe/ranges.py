@@ -28,7 +28,6 @@ from jaxsafe.search import (
     DEFAULT_SOLVER,
     Solver,
     compacted,
-    compacts,
     flattened_batch,
     solver_of,
     upper_end,
@@ -179,45 +178,38 @@ def _paired(upper: Side, lower: Side, dt, pos, vel, acc):
          cat(vel, -vel), cat(acc, -acc)))
 
 
-def _pair_ends(side: Side, dt, pos, vel, acc, solver: Solver, copies: int = 1):
-    """``(hi, -lo, hi flagged, lo flagged)`` from ``copies`` sets of
-    :func:`_paired` operands laid end to end (each copy's upper side, then
-    its lower side); each output holds the copies' joints in that order.
+def _pair_ends(upper: Side, lower: Side, dt, pos, vel, acc, solver: Solver):
+    """``(hi, -lo, hi flagged, lo flagged)`` on flat operands of one length.
 
-    One solve over both sides where the loop is rolled or the XLA program
-    compacts it (:func:`jaxsafe.search.compacts`: at least
-    ``COMPACT_MIN_ELEMENTS`` elements over both sides); else a solve per
-    side: the unrolled plain program, or the Pallas kernel, where one solve
-    over both ran at 0.95x (7.6e8 against 8.0e8 float32 joint evaluations
-    per second at 4194304 x 7, H100, ``benchmarks/throughput.py``, session
-    34: the concatenated operands cost memory traffic).
+    Where the loop is rolled, one solve over both sides (:func:`_paired`):
+    the program holds the solve once instead of twice, half its size, with
+    the same values bit for bit (``tests/test_api.py``). Compiles measured on
+    the 2-core Intel Xeon, session 23: a tiny 2-device training (the
+    settings of ``tests/test_train.py``) 114 s against 204 s; the range alone
+    on 4096 x 7 reachable 4 Hz states 4.0 / 4.2 s against 6.2 / 5.6 s
+    (float32 / float64, ``benchmarks/solver_variants.py``, results
+    ``solver_variants_cpu_s23*``).
 
-    One solve holds the program's solve once instead of twice: half its
-    size, with the same values bit for bit where the loop is rolled
-    (``tests/test_api.py``). Rolled, compiles measured on the 2-core Intel
-    Xeon, session 23: a tiny 2-device training (the settings of
-    ``tests/test_train.py``) 114 s against 204 s; the range alone on 4096 x 7
-    reachable 4 Hz states 4.0 / 4.2 s against 6.2 / 5.6 s (float32 / float64,
-    ``benchmarks/solver_variants.py``, results ``solver_variants_cpu_s23*``).
-    Compacted, it is one first pass and one buffer for both sides: the range
-    on 4096 x 7 reachable 4 Hz states compiled in 17 s against 33 s, at
-    3.64e6 against 3.73e6 float32 joint evaluations per second
-    (``benchmarks/throughput.py``, 2-core AMD EPYC, session 34). The plain
-    unrolled program over both sides in one ran at half the speed of a solve
-    per side (9.9e5 against 1.9e6 float32 joint evaluations per second at
-    512 x 7, 4.4e5 against 8.3e5 in float64 at 64 x 7, same run): XLA:CPU
-    runs the two sides' kernels on two cores at once.
+    Unrolled, a solve per side, each compacted where it is large enough
+    (:func:`jaxsafe.search.solve`). One compacted solve over both sides
+    compiled in half the time (the range on 4096 x 7 reachable 4 Hz states
+    in 18 to 20 s against 32 to 35 s) but ran at 0.95x (8.42 against 8.04 ms
+    float32, 13.86 against 12.94 ms float64, one process, interleaved,
+    2-core AMD EPYC, session 34; the concatenated operands are extra memory
+    traffic), and the Pallas kernel over both at 0.95x too (7.6e8 against
+    8.0e8 float32 joint evaluations per second at 4194304 x 7, H100,
+    ``benchmarks/throughput.py``). The plain unrolled program over both ran
+    at half the speed of a solve per side (9.9e5 against 1.9e6 float32 joint
+    evaluations per second at 512 x 7, same benchmark): XLA:CPU runs the two
+    sides' kernels on two cores at once.
     """
-    def half(v, k):  # side k (0 upper, 1 lower) of every copy
-        return v.reshape(copies, 2, -1)[:, k].reshape(-1)
-
-    operands = (side, dt, pos, vel, acc)
-    if not solver.unroll or compacts(solver, pos.shape[0]):
-        ends, bad = upper_end(solver, *operands)
+    if not solver.unroll:
+        n = pos.shape[0]
+        ends, bad = upper_end(solver, *_paired(upper, lower, dt, pos, vel, acc))
         ends, bad = jax.lax.optimization_barrier(jnp.stack([ends, bad]))
-        return half(ends, 0), half(ends, 1), half(bad, 0), half(bad, 1)
-    hi, bad_hi = upper_end(solver, *jax.tree_util.tree_map(lambda v: half(v, 0), operands))
-    neg_lo, bad_lo = upper_end(solver, *jax.tree_util.tree_map(lambda v: half(v, 1), operands))
+        return ends[:n], ends[n:], bad[:n], bad[n:]
+    hi, bad_hi = upper_end(solver, upper, dt, pos, vel, acc)
+    neg_lo, bad_lo = upper_end(solver, lower, dt, -pos, -vel, -acc)
     # One array for both ends and both flags, behind a barrier: see Solver.unroll.
     # In this order: stacked as (hi, -lo, flags) the solve ran 1.8x slower
     # (scratch timing, 100 to 113 against 56 ms, 4096 x 7 float64, session 23).
@@ -226,29 +218,31 @@ def _pair_ends(side: Side, dt, pos, vel, acc, solver: Solver, copies: int = 1):
     return hi, neg_lo, bad_hi, bad_lo
 
 
-@functools.cache  # one per (solver, copies): a custom_vmap made once is traced once
-def _vmappable_ends(solver: Solver, copies: int = 1):
+@functools.cache  # one per solver: a custom_vmap made once is traced once
+def _vmappable_ends(solver: Solver):
     """:func:`_pair_ends` whose vmap flattens the batch into its elements
-    (both sides' solves are elementwise): an environment stepped by
-    ``jax.vmap`` computes its joints' ranges in one solve over all copies,
-    which compacts where it is large enough (:func:`_pair_ends`). Its
-    derivative is that of :func:`_pair_ends` on the same operands."""
+    (the solves are elementwise): an environment stepped by ``jax.vmap``
+    computes its joints' ranges in a solve per side over all copies, which
+    compacts where it is large enough (:func:`jaxsafe.search.solve`:
+    ``COMPACT_MIN_ELEMENTS``, 1171 copies of 7 joints). Before session 34
+    vmapped calls compacted whatever their size, at the solver's own vmap
+    rule; a small batch now keeps the plain program, which compiles in
+    about a third of the time. Its derivative is that of :func:`_pair_ends`
+    on the same operands."""
 
     @jax.custom_jvp
     @jax.custom_batching.custom_vmap
     def ends(*operands):
-        return _pair_ends(*operands, solver=solver, copies=copies)
+        return _pair_ends(*operands, solver=solver)
 
     @ends.def_vmap
     def _batched(axis_size, in_batched, *args):
-        outs = _vmappable_ends(solver, copies * axis_size)(
-            *flattened_batch(axis_size, in_batched, args))
+        outs = ends(*flattened_batch(axis_size, in_batched, args))
         return tuple(o.reshape(axis_size, -1) for o in outs), (True,) * 4
 
     @ends.defjvp
     def _jvp(primals, tangents):
-        return jax.jvp(lambda *a: _pair_ends(*a, solver=solver, copies=copies), primals,
-                       tangents)
+        return jax.jvp(lambda *a: _pair_ends(*a, solver=solver), primals, tangents)
 
     return ends
 
@@ -331,8 +325,7 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
-    hi, neg_lo, bad_hi, bad_lo = _vmappable_ends(solver)(
-        *_paired(upper, lower, dt, pos_s, vel_s, acc_s))
+    hi, neg_lo, bad_hi, bad_lo = _vmappable_ends(solver)(upper, lower, dt, pos_s, vel_s, acc_s)
     lo = -neg_lo
     bad_hi, bad_lo = bad_hi > 0, bad_lo > 0
     empty = (lo > hi) & ~bad_hi & ~bad_lo

@@ -70,10 +70,10 @@ class Solver(NamedTuple):
         joints, :mod:`jaxsafe.blockwise`), ``"interpret"`` (that kernel in
         Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
         lowered for a CUDA GPU, ``"xla"`` elsewhere).
-      compact: where a call's solve over both sides (vmapped calls: over
-        all copies) has at least ``COMPACT_MIN_ELEMENTS`` elements, the XLA
-        program runs the root finder only where the cap or the closed form
-        does not give the end (:func:`_vmappable_solver`).
+      compact: where a side's solve (vmapped calls: over all copies) has
+        at least ``COMPACT_MIN_ELEMENTS`` elements, the XLA program runs the
+        root finder only where the cap or the closed form does not give the
+        end (:func:`_vmappable_solver`).
       chunk: elements per chunk where a collapsed range's end is chosen
         (:func:`compacted`), an int >= 1.
       closed_form: take the closed-form end where it applies
@@ -135,11 +135,10 @@ class Solver(NamedTuple):
     # process (ahead of time), set "pallas".
     kernel: str = "auto"
 
-    # Calls whose solve has at least COMPACT_MIN_ELEMENTS elements: both sides
-    # of every joint in one solve (jaxsafe.ranges._pair_ends; a vmapped call,
-    # e.g. environments stepped by jax.vmap with 7 joints per copy, flattens
-    # its copies into it) that the XLA program compacts
-    # (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
+    # Solves of at least COMPACT_MIN_ELEMENTS elements (a side's solve; a
+    # vmapped call, e.g. environments stepped by jax.vmap with 7 joints per
+    # copy, flattens its copies into it: jaxsafe.ranges._vmappable_ends): the
+    # XLA program compacts them (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
     # residuals per element) decides every side whose end is the cap or the
     # closed form; the rest, where they fit a buffer (COMPACT_FRACTIONS of the
     # elements), are gathered into it and run the whole solve there
@@ -150,9 +149,9 @@ class Solver(NamedTuple):
     # float64 (scratch timing, 2-core AMD EPYC, session 33): 7.2 / 12.6 ms at
     # 4 Hz and 20 Hz against 15.6 / 29.1 ms for the plain program; at 1 Hz,
     # where the buffer does not suffice, 17.5 / 38.1 against 15.0 / 28.8 ms;
-    # compiled in 17 to 22 s against 8 to 10 s. Until session 34 each side
-    # had its own compacted solve (compiled in 33 s; vmapped calls compacted
-    # whatever their size). Before session 33 only vmapped calls compacted: the first pass was the
+    # compiled in 17 to 22 s against 8 to 10 s. Until session 34 vmapped
+    # calls compacted whatever their size. Before session 33 only vmapped
+    # calls compacted: the first pass was the
     # whole solve but the root finder (four residuals) and the rest ran in a
     # loop over chunks of ``chunk`` elements (:func:`compacted`), each chunk on
     # one core; the vmapped range took 10.9 / 53.7 ms at 4 Hz. The kinematic
@@ -178,10 +177,10 @@ class Solver(NamedTuple):
 
 KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
 
-# Solves compact from this many elements up (Solver, compact; a call's solve
-# holds both sides of every joint, of every copy where vmapped): below it the
-# time saved is small against the compile time it costs (17 s against 8 to
-# 10 s for the range at 4096 x 7), which the test suite pays in every program.
+# Solves compact from this many elements up (Solver, compact; a side's solve,
+# over all copies where vmapped): below it the time saved is small against
+# the compile time it costs (the range at 4096 x 7 compiles in about 33 s
+# against 8 to 10 s), which the test suite pays in every program.
 COMPACT_MIN_ELEMENTS = 8192
 
 # The buffers of the compacted solve, as fractions of the elements (Solver,
@@ -248,14 +247,6 @@ def search_bounds(side: Side, dt, pos, vel, acc):
     bottom, top = bounds(side, acc)
     cap = jnp.clip(accepted_upper_bound(side, dt, pos, vel, acc, flag_tol), bottom, top)
     return bottom, top, cap
-
-
-def compacts(solver: Solver, n: int) -> bool:
-    """Whether :func:`solve` runs ``n`` elements as the compacted XLA program
-    in this process: ``solver.compact``, at least ``COMPACT_MIN_ELEMENTS``
-    elements, and a kernel that resolves to ``"xla"`` (:func:`_has_cuda`)."""
-    xla = solver.kernel == "xla" or (solver.kernel == "auto" and not _has_cuda())
-    return solver.compact and xla and n >= COMPACT_MIN_ELEMENTS
 
 
 def solve(side: Side, dt, pos, vel, acc, solver: Solver):

@@ -221,8 +221,7 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     up, low, p, v, a, dt_ = ranges._flat_operands(pos.shape, upper, lower, pos, vel, acc,
                                                   jnp.float64(dt))
     rolled = js.Solver(unroll=False)
-    one = jax.jit(lambda *o: ranges._pair_ends(*ranges._paired(*o), solver=rolled))(
-        up, low, dt_, p, v, a)
+    one = jax.jit(lambda *o: ranges._pair_ends(*o, solver=rolled))(up, low, dt_, p, v, a)
     per_side = jax.jit(search.upper_end, static_argnums=0)
     hi, bad_hi = per_side(rolled, up, dt_, p, v, a)
     neg_lo, bad_lo = per_side(rolled, low, dt_, -p, -v, -a)

@@ -39,11 +39,11 @@ def _per_copy(p, v, a, solver=None):  # one environment's 7 joints
 @pytest.mark.parametrize("inner", [32, 3])
 def test_vmapped_ranges_match_the_plain_program(states, inner):
     """Nested vmaps, limits unbatched: the ends and flags of one plain call
-    on all the states. 41 x 32 copies make one compacted solve over both
-    sides of all (more than COMPACT_MIN_ELEMENTS elements); 2 x 3 copies the
-    plain program, a solve per side over all copies."""
+    on all the states. Each side is one solve over all copies: compacted for
+    41 x 32 copies (at least COMPACT_MIN_ELEMENTS elements), the plain
+    program for 2 x 3."""
     outer = 41 if inner == 32 else 2
-    assert (2 * 7 * outer * inner >= search.COMPACT_MIN_ELEMENTS) == (inner == 32)
+    assert (7 * outer * inner >= search.COMPACT_MIN_ELEMENTS) == (inner == 32)
     states = tuple(x[-outer * inner:] for x in states)  # late in the rollouts
     pos, vel, acc = states
     lo, hi, status = (np.asarray(x) for x in _per_copy(pos, vel, acc, PLAIN))
