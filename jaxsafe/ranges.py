@@ -226,8 +226,10 @@ def _vmappable_ends(solver: Solver):
     compacts where it is large enough (:func:`jaxsafe.search.solve`:
     ``COMPACT_MIN_ELEMENTS``, 1171 copies of 7 joints). Before session 34
     vmapped calls compacted whatever their size, at the solver's own vmap
-    rule; a small batch now keeps the plain program, which compiles in
-    about a third of the time. Its derivative is that of :func:`_pair_ends`
+    rule; a small batch now keeps the plain program, which compiles
+    faster: the test suite's kill-and-resume training (a few environments)
+    set up in 72 to 75 s against 79 to 117 s (2-core AMD EPYC, session 34
+    against 33). Its derivative is that of :func:`_pair_ends`
     on the same operands."""
 
     @jax.custom_jvp
