@@ -28,7 +28,7 @@ from jaxsafe.search import (
     DEFAULT_SOLVER,
     Solver,
     compacted,
-    flattened_batch,
+    flattening_rule,
     solver_of,
     upper_end,
 )
@@ -237,10 +237,7 @@ def _vmappable_ends(solver: Solver):
     def ends(*operands):
         return _pair_ends(*operands, solver=solver)
 
-    @ends.def_vmap
-    def _batched(axis_size, in_batched, *args):
-        outs = ends(*flattened_batch(axis_size, in_batched, args))
-        return tuple(o.reshape(axis_size, -1) for o in outs), (True,) * 4
+    ends.def_vmap(flattening_rule(ends))
 
     @ends.defjvp
     def _jvp(primals, tangents):
@@ -299,10 +296,7 @@ def _vmappable_choice(chunk: int):
             lambda: compacted(collapse, operands, _recovery_choice, zeros, chunk),
             lambda: zeros)
 
-    @choice.def_vmap
-    def _batched(axis_size, in_batched, *args):
-        out = choice(*flattened_batch(axis_size, in_batched, args))
-        return out.reshape(axis_size, -1), True
+    choice.def_vmap(flattening_rule(choice))
 
     @choice.defjvp
     def _zero_tangent(primals, tangents):

@@ -47,7 +47,7 @@ from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, 
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
-           "gathered", "flattened_batch"]
+           "gathered", "flattened_batch", "flattening_rule"]
 
 
 class Solver(NamedTuple):
@@ -398,6 +398,36 @@ def flattened_batch(axis_size: int, in_batched, args):
     return jax.tree_util.tree_map(flat, args, tuple(in_batched))
 
 
+def flattening_rule(fn):
+    """A ``custom_vmap`` rule for ``fn``, elementwise over 1-D operands: the
+    batch flattened into its elements (:func:`flattened_batch`), ``fn``
+    called once on them, each output reshaped to ``(axis_size, -1)`` and
+    batched."""
+    def rule(axis_size, in_batched, *args):
+        out = fn(*flattened_batch(axis_size, in_batched, args))
+        out = jax.tree_util.tree_map(lambda o: o.reshape(axis_size, -1), out)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return rule
+
+
+def _ranks(mask):
+    """``rank[i]``: the position of element ``i`` among the masked. Behind a
+    barrier: with the gathers that use it fused onto its computation, the
+    first pass of the compacted solve (the program that makes ``mask``) ran
+    at half its speed, on one core too (scratch timing, session 32, 2-core
+    AMD EPYC: 4.0 against 2.2 ms for the first pass, a cumsum and one gather
+    over 28 672 float32 elements at 4 Hz)."""
+    return jax.lax.optimization_barrier(jnp.cumsum(mask.astype(jnp.int32)) - 1)
+
+
+def _of_ranks(rank, ranks):
+    """The elements of the given ``ranks`` (int32; ``n`` past the count): a
+    search, not a scatter, since XLA:CPU runs a scatter as a loop over its
+    elements."""
+    return jnp.searchsorted(rank, ranks, side="left", method="scan").astype(jnp.int32)
+
+
 def compacted(mask, operands, fn, default, chunk: int):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
 
@@ -409,25 +439,17 @@ def compacted(mask, operands, fn, default, chunk: int):
     n = mask.shape[0]
     chunk = min(chunk, n)
     slots = -(-n // chunk) * chunk
-    # rank[i]: the position of element i among the masked. Behind a barrier:
-    # with the gathers below fused onto its computation, the first pass of the
-    # compacted solve (the program that makes ``mask``) ran at half its speed,
-    # on one core too (scratch timing, session 32, 2-core AMD EPYC: 4.0
-    # against 2.2 ms for the first pass, a cumsum and one gather over 28 672
-    # float32 elements at 4 Hz).
-    rank = jax.lax.optimization_barrier(jnp.cumsum(mask.astype(jnp.int32)) - 1)
+    rank = _ranks(mask)
     count = rank[-1] + 1
 
     def body(c, out):
-        # sel[k]: the element of rank c * chunk + k (a search, not a scatter:
-        # XLA:CPU runs a scatter as a loop over its elements), for this
-        # chunk's ranks only: searched for all slots at once (method
+        # sel[k]: the element of rank c * chunk + k, for this chunk's ranks
+        # only: searched for all slots at once (method
         # "scan_unrolled") it took longer than the first pass itself, 2.7 ms
         # for 28 672 slots (scratch timing, 2-core AMD EPYC, session 32; 1.8 ms
         # with "scan"). Ranks past the count give n, clipped to the last
         # element when gathered (computed, not used).
-        ranks = c * chunk + jnp.arange(chunk, dtype=jnp.int32)
-        sel = jnp.searchsorted(rank, ranks, side="left", method="scan").astype(jnp.int32)
+        sel = _of_ranks(rank, c * chunk + jnp.arange(chunk, dtype=jnp.int32))
         sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
         return jax.lax.dynamic_update_slice(out, fn(*sub), (c * chunk,))
 
@@ -449,11 +471,8 @@ def gathered(mask, operands, fn, default, size: int):
     on 28 672 float32 elements, 3 584 of them masked (2-core AMD EPYC,
     session 33).
     """
-    # rank[i]: the position of element i among the masked (see compacted).
-    rank = jax.lax.optimization_barrier(jnp.cumsum(mask.astype(jnp.int32)) - 1)
     # sel[k]: the element of rank k; n (dropped when scattered) past the count.
-    ranks = jnp.arange(size, dtype=jnp.int32)
-    sel = jnp.searchsorted(rank, ranks, side="left", method="scan").astype(jnp.int32)
+    sel = _of_ranks(_ranks(mask), jnp.arange(size, dtype=jnp.int32))
     sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
     return default.at[sel].set(fn(*sub), mode="drop")
 
@@ -509,11 +528,7 @@ def _vmappable_solver(solver: Solver, compact: bool):
         _, _, case, searched = _solve_elementwise(*operands, solver=solver, iterate=False)
         return x, infeasible, jnp.where(searched, 0, case)
 
-    @solve.def_vmap
-    def _batched(axis_size, in_batched, *args):
-        outs = _vmappable_solver(solver, True)(*flattened_batch(axis_size, in_batched, args))
-        return tuple(o.reshape(axis_size, -1) for o in outs), (True, True, True)
-
+    solve.def_vmap(flattening_rule(lambda *a: _vmappable_solver(solver, True)(*a)))
     solve.defjvp(functools.partial(_plain_jvp, solver))
     return solve
 
