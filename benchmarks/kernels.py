@@ -32,10 +32,10 @@ import numpy as np  # noqa: E402
 from throughput import calls_per_second, machine, reachable_states  # noqa: E402
 
 import jaxsafe as js  # noqa: E402
-from jaxsafe import blockwise, ranges  # noqa: E402
+from jaxsafe import blockwise, ranges, search  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
-FREQ = 4.0  # Hz, as benchmarks/throughput.py
+FREQ = 4.0  # Hz, the default, as benchmarks/throughput.py
 
 
 @contextlib.contextmanager
@@ -44,14 +44,22 @@ def _variant(name: str):
 
     ``default`` (the defaults), ``xla`` (fused by XLA), ``loop`` (xla, the
     bracketing loop not unrolled), ``unflat`` (xla, operands at their broadcast
-    shape: ``ranges._flat_operands`` replaced, and restored), ``pallas`` (one
-    Pallas kernel) and ``pallas_b<B>_w<W>`` (blocks of B elements, W warps:
-    ``blockwise.BLOCK`` and ``NUM_WARPS``, restored).
+    shape: ``ranges._flat_operands`` replaced, and restored), ``pallas``
+    (Pallas kernels, compacted where large: a first pass, then the whole
+    solve on a buffer of the undecided elements), ``pallas_plain`` (one
+    Pallas kernel over all elements, ``Solver(compact=False)``), either
+    followed by ``_b<B>_w<W>`` (blocks of B elements, W warps:
+    ``blockwise.BLOCK`` and ``NUM_WARPS``, restored) and by ``_f<K1>.<K2>...``
+    (buffers of 1/K1, 1/K2, ... of the elements:
+    ``search.COMPACT_FRACTIONS_KERNEL``,
+    restored).
     """
-    # _flat_operands and the block settings are read when a function is
-    # traced, and jit caches its traces (ranges._range_with_status is jitted),
-    # so a variant that changes them clears the caches around it.
-    saved = (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS)
+    # _flat_operands and the block and buffer settings are read when a
+    # function is traced, and jit caches its traces
+    # (ranges._range_with_status is jitted), so a variant that changes them
+    # clears the caches around it.
+    saved = (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS,
+             search.COMPACT_FRACTIONS_KERNEL)
     solver = js.Solver()
     try:
         if name in ("xla", "loop", "unflat"):
@@ -65,18 +73,26 @@ def _variant(name: str):
         elif name.startswith("pallas"):
             solver = solver._replace(
                 kernel="pallas" if jax.default_backend() == "gpu" else "interpret")
-            match = re.fullmatch(r"pallas(?:_b(\d+)_w(\d+))?", name)
+            match = re.fullmatch(r"pallas(_plain)?(?:_b(\d+)_w(\d+))?(?:_f([\d.]+))?", name)
             if match is None:
                 raise ValueError(f"unknown variant {name!r}")
-            if match.group(1):
+            plain, block, warps, fractions = match.groups()
+            if plain:
+                solver = solver._replace(compact=False)
+            if block or fractions:
                 jax.clear_caches()
-                blockwise.BLOCK, blockwise.NUM_WARPS = int(match.group(1)), int(match.group(2))
+            if block:
+                blockwise.BLOCK, blockwise.NUM_WARPS = int(block), int(warps)
+            if fractions:
+                search.COMPACT_FRACTIONS_KERNEL = tuple(1 / int(k) for k in fractions.split("."))
         elif name not in ("default", "xla"):
             raise ValueError(f"unknown variant {name!r}")
         yield solver
     finally:
-        if (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS) != saved:
-            (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS) = saved
+        if (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS,
+                search.COMPACT_FRACTIONS_KERNEL) != saved:
+            (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS,
+             search.COMPACT_FRACTIONS_KERNEL) = saved
             jax.clear_caches()
 
 
@@ -86,8 +102,8 @@ def _kernel_count(hlo_text: str) -> int:
             + len(re.findall(r'custom_call_target="[^"]*triton', hlo_text)))
 
 
-def measure(name: str, states, batch: int, dtype) -> dict:
-    dt = 1.0 / FREQ
+def measure(name: str, states, batch: int, dtype, freq: float = FREQ) -> dict:
+    dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt).astype(dtype)
     reps = -(-batch // len(states[0]))
     p, v, a = (jnp.asarray(np.tile(x, (reps, 1))[:batch], dtype) for x in states)
@@ -100,11 +116,29 @@ def measure(name: str, states, batch: int, dtype) -> dict:
     text = compiled.as_text()
     jax.block_until_ready(compiled(p, v, a))
     rate = calls_per_second(compiled, p, v, a) * batch * 7
-    row = {"variant": name, "batch": batch, "dtype": np.dtype(dtype).name,
+    row = {"variant": name, "freq": freq, "batch": batch, "dtype": np.dtype(dtype).name,
            "compile_s": compile_s, "fused_kernels": _kernel_count(text),
            "hlo_chars": len(text), "joint_evals_per_s": rate}
     print(row, flush=True)
     return row
+
+
+def write(tag: str, info: dict, rows: list) -> str:
+    """The results table, as Markdown, written with the rows as JSON."""
+    lines = ["# How safe_acceleration_range compiles (iiwa states)", "",
+             f"Machine: {info}", "",
+             "| variant | Hz | batch x 7 | dtype | compile s | fused kernels | HLO chars "
+             "| joint evals/s |", "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['variant']} | {r['freq']:g} | {r['batch']} x 7 | {r['dtype']} "
+              f"| {r['compile_s']:.1f} "
+              f"| {r['fused_kernels']} | {r['hlo_chars']} | {r['joint_evals_per_s']:.3e} |"
+              for r in rows]
+    text = "\n".join(lines) + "\n"
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"kernels_{tag}.md").write_text(text)
+    (RESULTS / f"kernels_{tag}.json").write_text(json.dumps({"machine": info, "rows": rows},
+                                                            indent=2))
+    return text
 
 
 def main(argv=None) -> int:
@@ -113,28 +147,21 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, default=4096)
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     parser.add_argument("--variants", default="xla,loop,pallas")
+    parser.add_argument("--freqs", default=str(FREQ), help="comma-separated, Hz")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     info = machine()
-    states = reachable_states(FREQ, min(args.batch, 65536))
     dtype = np.dtype(args.dtype).type
-    rows = [measure(v, states, args.batch, dtype) for v in args.variants.split(",")]
-    lines = [f"# How safe_acceleration_range compiles ({FREQ:g} Hz iiwa states)", "",
-             f"Machine: {info}", "",
-             "| variant | batch x 7 | dtype | compile s | fused kernels | HLO chars "
-             "| joint evals/s |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['variant']} | {r['batch']} x 7 | {r['dtype']} | {r['compile_s']:.1f} "
-              f"| {r['fused_kernels']} | {r['hlo_chars']} | {r['joint_evals_per_s']:.3e} |"
-              for r in rows]
-    text = "\n".join(lines) + "\n"
-    print(text)
     tag = args.tag or info["platform"]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"kernels_{tag}.md").write_text(text)
-    (RESULTS / f"kernels_{tag}.json").write_text(json.dumps({"machine": info, "rows": rows},
-                                                            indent=2))
+    rows = []
+    for freq in (float(f) for f in args.freqs.split(",")):
+        states = reachable_states(freq, min(args.batch, 65536))
+        for variant in args.variants.split(","):
+            rows.append(measure(variant, states, args.batch, dtype, freq))
+            text = write(tag, info, rows)  # after every row: a run cut off keeps what it measured
+    print(text)
     return 0
 
 

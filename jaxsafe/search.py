@@ -46,6 +46,7 @@ from jaxsafe.certificates import (
 from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
+           "COMPACT_FRACTIONS_KERNEL",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
            "gathered", "flattened_batch", "flattening_rule"]
 
@@ -197,6 +198,13 @@ COMPACT_MIN_ELEMENTS = 8192
 # 28 672 float32 elements in 7 chunks against the plain program (2-core AMD
 # EPYC, session 33; equal on one core).
 COMPACT_FRACTIONS = (1 / 8, 1 / 4)
+# The same for the Pallas kernels (Solver.kernel "pallas", what "auto" runs on
+# a CUDA GPU): a buffer's kernel compiles in about a second there, so finer
+# sizes cost little, and at high frequencies few elements search (0.03% of
+# the sides at 20 Hz). NVIDIA H200, session 35, 4194304 x 7 float32,
+# benchmarks/kernels.py: 2.61e9 against 2.05e9 joint evaluations per second
+# with (1/8, 1/4) at 20 Hz, 1.41e9 against 1.40e9 at 4 Hz.
+COMPACT_FRACTIONS_KERNEL = (1 / 32, 1 / 16, 1 / 8, 1 / 4)
 DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
 
 
@@ -265,15 +273,20 @@ def solve(side: Side, dt, pos, vel, acc, solver: Solver):
             return _vmappable_solver(solver, large)(*operands)
         return _solve_elementwise(*operands, solver=solver)
 
+    def kernels(solver, *operands):
+        if solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS:
+            return _vmappable_solver(solver, True)(*operands)
+        return _solve_blockwise(solver, *operands)
+
     if kernel == "xla":
         return xla(side, dt, pos, vel, acc)
     if kernel in ("pallas", "interpret"):
-        return _solve_blockwise(solver, side, dt, pos, vel, acc)
+        return kernels(solver, side, dt, pos, vel, acc)
     if not _has_cuda():  # "auto" (validated by check_solver)
         return xla(side, dt, pos, vel, acc)
     on_gpu = solver._replace(kernel="pallas")
     return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
-                                      cuda=lambda *a: _solve_blockwise(on_gpu, *a))
+                                      cuda=lambda *a: kernels(on_gpu, *a))
 
 
 def _has_cuda() -> bool:
@@ -297,21 +310,32 @@ def _solve_blockwise(solver: Solver, side: Side, dt, pos, vel, acc):
     in Pallas' interpreter where ``solver.kernel == "interpret"``. The loop
     stays rolled in the kernel: Triton keeps a loop and its carry in
     registers anyway."""
-    dtype = pos.dtype
     # The loop rolled; the closed form only where asked for (Solver.closed_form).
     rolled = solver._replace(unroll=False, closed_form=bool(solver.closed_form))
 
-    def fn(*ops):
-        fields, (dt_, pos_, vel_, acc_) = ops[:len(side)], ops[len(side):]
-        s = Side(*fields)
-        s = s._replace(p_finite=s.p_finite > 0.5)
-        x, _, case = _solve_elementwise(s, dt_, pos_, vel_, acc_, solver=rolled)
+    def fn(*operands):
+        x, _, case = _solve_elementwise(*operands, solver=rolled)
         return x, case
 
-    fields = side._replace(p_finite=side.p_finite.astype(dtype))
-    x, case = blockwise(fn, (*fields, dt, pos, vel, acc), (dtype, jnp.int32),
-                        interpret=solver.kernel == "interpret")
+    x, case = _side_kernel(solver, fn, (side, dt, pos, vel, acc), (pos.dtype, jnp.int32))
     return x, case == 2, case
+
+
+def _side_kernel(solver: Solver, fn, operands, out_dtypes):
+    """``fn(side, dt, pos, vel, acc)`` (elementwise, one array per
+    ``out_dtypes``) as one Pallas kernel (:func:`jaxsafe.blockwise.blockwise`;
+    in Pallas' interpreter where ``solver.kernel == "interpret"``). The side's
+    bool field travels as 0 / 1 in the state's dtype."""
+    side, rest = operands[0], operands[1:]
+    dtype = rest[1].dtype
+
+    def kernel(*ops):
+        s = Side(*ops[:len(side)])
+        return fn(s._replace(p_finite=s.p_finite > 0.5), *ops[len(side):])
+
+    fields = side._replace(p_finite=side.p_finite.astype(dtype))
+    return blockwise(kernel, (*fields, *rest), out_dtypes,
+                     interpret=solver.kernel == "interpret")
 
 
 @_solve_blockwise.defjvp
@@ -503,18 +527,17 @@ def _vmappable_solver(solver: Solver, compact: bool):
         # share once for each; packed as a complex number, it emitted scalar
         # code (27 against 3 ms per side, 28 672 float32 elements).
         side, acc = operands[0], operands[4]
-        first = _one_kernel(_first_ends(*operands, solver=solver))
+        first, rest = _passes(solver)
+        first = first(*operands)
         run = jnp.isnan(first)
-
-        def rest(*o):
-            x, infeasible, _ = _solve_elementwise(*o, solver=solver)
-            return _one_kernel(jnp.where(infeasible, jnp.inf, x))
 
         # The elements that search are gathered into the smallest buffer
         # that holds them (COMPACT_FRACTIONS of all); where none does, the
         # plain program runs on all elements instead.
         n = first.shape[0]
-        sizes = sorted({max(1, int(np.ceil(f * n))) for f in COMPACT_FRACTIONS})
+        fractions = (COMPACT_FRACTIONS_KERNEL if solver.kernel in ("pallas", "interpret")
+                     else COMPACT_FRACTIONS)
+        sizes = sorted({max(1, int(np.ceil(f * n))) for f in fractions})
         count = jnp.sum(run)
         branches = [functools.partial(gathered, run, operands, rest, first, size)
                     for size in sizes]
@@ -531,6 +554,36 @@ def _vmappable_solver(solver: Solver, compact: bool):
     solve.def_vmap(flattening_rule(lambda *a: _vmappable_solver(solver, True)(*a)))
     solve.defjvp(functools.partial(_plain_jvp, solver))
     return solve
+
+
+def _passes(solver: Solver):
+    """``(first, rest)``: the compacted solve's two passes, each a function of
+    ``(side, dt, pos, vel, acc)`` returning one array: the first pass's ends
+    (:func:`_first_ends`, NaN where undecided) and the whole solve's (+inf
+    where flagged). As XLA kernels, or as Pallas kernels where
+    ``solver.kernel`` is ``"pallas"`` or ``"interpret"``; there the loop is
+    rolled (as in :func:`_solve_blockwise`) and the rest leaves the closed
+    form out: the elements it runs on are those the first pass left, where
+    the closed-form end is not taken, so it would only cost a residual."""
+    def rest_end(*operands, solver=solver):
+        x, infeasible, _ = _solve_elementwise(*operands, solver=solver)
+        return jnp.where(infeasible, jnp.inf, x)
+
+    if solver.kernel not in ("pallas", "interpret"):
+        return (lambda *o: _one_kernel(_first_ends(*o, solver=solver)),
+                lambda *o: _one_kernel(rest_end(*o)))
+    rolled = solver._replace(unroll=False)
+    bare = rolled._replace(closed_form=False)
+
+    def first(*operands):
+        return _side_kernel(solver, lambda *o: (_first_ends(*o, solver=rolled),), operands,
+                            (operands[2].dtype,))[0]
+
+    def rest(*operands):
+        return _side_kernel(solver, lambda *o: (rest_end(*o, solver=bare),), operands,
+                            (operands[2].dtype,))[0]
+
+    return first, rest
 
 
 def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: bool = True):

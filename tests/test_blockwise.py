@@ -9,7 +9,7 @@ import pytest
 from helpers import actions, random_limits
 
 import jaxsafe as js
-from jaxsafe import blockwise
+from jaxsafe import blockwise, certificates, search
 
 
 def _solver(kernel: str) -> js.Solver:
@@ -92,6 +92,48 @@ def test_vmap_folds_the_batch_into_one_flat_kernel():
     np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # 46 s on the 2-core CPU; the Triton lowering below is checked in CI
+def test_large_calls_run_the_kernels_compacted():
+    """From COMPACT_MIN_ELEMENTS elements per side the kernels compact
+    (search._passes): a first-pass kernel, then the whole solve's kernel on
+    the smallest buffer that holds the undecided elements (a kernel per
+    buffer size, and one over all elements where none does). Same ends and
+    status as XLA's plain program. Reachable 4 Hz iiwa states: 8 to 10% of
+    the sides search there, so a buffer, not the plain kernel, runs."""
+    dt = 0.25
+    lim = js.JointLimits.iiwa7(dt)
+    batch = 40
+    steps = -(-search.COMPACT_MIN_ELEMENTS // (7 * batch)) + 1
+    z = jnp.zeros((batch, 7))
+    acts = jax.random.uniform(jax.random.PRNGKey(2), (steps, batch, 7), minval=-1, maxval=1)
+    tr = jax.jit(lambda a: js.rollout(lim, dt, z, z, z, a))(acts)
+    p, v, a = (jnp.asarray(x[1:]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
+    assert p.size >= search.COMPACT_MIN_ELEMENTS
+    kernels = js.Solver(kernel="interpret")
+    f = jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
+        lim, dt, p, v, a, solver=kernels))
+    sizes = {int(np.ceil(k * p.size)) for k in search.COMPACT_FRACTIONS_KERNEL}
+    assert len(_pallas_calls(jax.make_jaxpr(f)(p, v, a))) == 2 * (2 + len(sizes))
+    # the premise: the upper sides left undecided fit a buffer
+    upper = certificates.sides(lim, dt, p.dtype)[0]
+    upper = certificates.Side(*(jnp.broadcast_to(x, p.shape).reshape(-1) for x in upper))
+    first = search._first_ends(upper, jnp.full(p.size, dt), p.reshape(-1), v.reshape(-1),
+                               a.reshape(-1), solver=js.Solver())
+    undecided = float(jnp.mean(jnp.isnan(first)))
+    assert min(search.COMPACT_FRACTIONS_KERNEL) < undecided <= max(
+        search.COMPACT_FRACTIONS_KERNEL), undecided
+    lo, hi, status = (np.asarray(x) for x in f(p, v, a))
+    plain = js.Solver(kernel="xla", unroll=ROLLED, compact=False)
+    rlo, rhi, rstatus = (np.asarray(x) for x in jax.jit(
+        lambda p, v, a: js.safe_acceleration_range_with_status(lim, dt, p, v, a,
+                                                               solver=plain))(p, v, a))
+    np.testing.assert_array_equal(status, rstatus)
+    # A closed-form end and a root of the same residual differ by the
+    # search's convergence (seen: 1e-12); the bound of tests/test_compact.py.
+    np.testing.assert_allclose(lo, rlo, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(hi, rhi, rtol=0, atol=1e-9)
+
+
 @pytest.mark.slow  # 46-66 s of tracing on the 2-core CPU
 def test_second_order_derivatives_trace_with_the_kernel():
     """At second order the kernel's own derivative rule (XLA's program) is used:
@@ -139,12 +181,20 @@ def test_blockwise_rejects_operands_of_different_lengths():
                             (jnp.float32,), interpret=True)
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_kernel_lowers_to_triton_for_cuda(dtype):
-    """Every operation of the solve has a Triton lowering (no GPU needed)."""
+@pytest.mark.parametrize("dtype,batch", [(np.float32, 64), (np.float64, 64),
+                                         (np.float32, 1171)])
+def test_kernel_lowers_to_triton_for_cuda(dtype, batch):
+    """Every operation of the solve has a Triton lowering (no GPU needed):
+    one kernel per side for a small call, and for a large one (at least
+    COMPACT_MIN_ELEMENTS per side) per side a first pass, a kernel per
+    buffer size and one over all elements."""
     limits = js.JointLimits.iiwa7(0.05).astype(dtype)
-    p = jnp.zeros((64, 7), dtype)
+    p = jnp.zeros((batch, 7), dtype)
     f = jax.jit(lambda p: js.safe_acceleration_range(limits, dtype(0.05), p, p, p,
                                                      solver=js.Solver(kernel="pallas")))
     text = f.trace(p).lower(lowering_platforms=("cuda",)).as_text()
-    assert "triton" in text
+    if p.size < search.COMPACT_MIN_ELEMENTS:
+        kernels = 1
+    else:
+        kernels = 2 + len({int(np.ceil(k * p.size)) for k in search.COMPACT_FRACTIONS_KERNEL})
+    assert text.count("__gpu$xla.gpu.triton") == 2 * kernels
