@@ -25,11 +25,15 @@ __all__ = ["blockwise"]
 
 # Defaults for elements per kernel program, and warps per program on GPU
 # (Triton), read at each call (benchmarks/kernels.py varies them, variants
-# pallas_b*). 256 over 4 warps is 2 elements per thread: a long program needs
-# many registers per element, and few elements per thread keep it from
-# spilling. Not tuned yet: the session-7 GPU run of the variants measured
-# this default three times (they were read once, at definition).
-BLOCK = 256
+# pallas_b*). 128 over 4 warps is one element per thread: a long program
+# needs many registers per element, and one per thread keeps it from
+# spilling. The compacted range on 4194304 x 7 float32 iiwa states (NVIDIA
+# H200, session 35, results/kernels_gpu_s35_blocks.md), joint evaluations
+# per second at 4 / 20 Hz: 128 over 4 warps 1.61e9 / 2.84e9, 64 over 2
+# 1.64e9 / 2.90e9 (also one per thread), 256 over 4 (the default before)
+# 1.41e9 / 2.63e9, 128 over 8 and 64 over 4 (half the threads idle)
+# 0.98e9 / 1.76e9 and 1.04e9 / 1.90e9.
+BLOCK = 128
 NUM_WARPS = 4
 
 

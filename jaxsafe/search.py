@@ -72,16 +72,17 @@ class Solver(NamedTuple):
         Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
         lowered for a CUDA GPU, ``"xla"`` elsewhere).
       compact: where a side's solve (vmapped calls: over all copies) has
-        at least ``COMPACT_MIN_ELEMENTS`` elements, the XLA program runs the
-        root finder only where the cap or the closed form does not give the
-        end (:func:`_vmappable_solver`).
+        at least ``COMPACT_MIN_ELEMENTS`` elements, the root finder runs
+        only where the cap or the closed form does not give the end
+        (:func:`_vmappable_solver`), in the XLA program and in the kernels.
       chunk: elements per chunk where a collapsed range's end is chosen
         (:func:`compacted`), an int >= 1.
       closed_form: take the closed-form end where it applies
         (:func:`jaxsafe.certificates.velocity_root`) instead of the root
-        finder's: ``True``, ``False``, or ``None``, in the XLA program but not
-        in the Pallas kernel. Ends within ``CLOSED_FORM_RTOL`` of each other
-        either way (both are within that of the root).
+        finder's: ``True``, ``False``, or ``None``, in the XLA program and in
+        the compacted kernels' first pass but not in the plain Pallas kernel.
+        Ends within ``CLOSED_FORM_RTOL`` of each other either way (both are
+        within that of the root).
     """
 
     # Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
@@ -139,7 +140,8 @@ class Solver(NamedTuple):
     # Solves of at least COMPACT_MIN_ELEMENTS elements (a side's solve; a
     # vmapped call, e.g. environments stepped by jax.vmap with 7 joints per
     # copy, flattens its copies into it: jaxsafe.ranges._vmappable_ends): the
-    # XLA program compacts them (:func:`_vmappable_solver`). A first pass (:func:`_first_ends`, two
+    # XLA program and the Pallas kernels compact them (:func:`_vmappable_solver`,
+    # :func:`_passes`). A first pass (:func:`_first_ends`, two
     # residuals per element) decides every side whose end is the cap or the
     # closed form; the rest, where they fit a buffer (COMPACT_FRACTIONS of the
     # elements), are gathered into it and run the whole solve there
@@ -172,7 +174,10 @@ class Solver(NamedTuple):
     # 2-core AMD EPYC, session 32). None keeps it out of the Pallas kernel,
     # where every block runs the iterations too: there it ran at 0.79x (6.3e8
     # against 8.0e8 joint evaluations per second, float32, 4194304 x 7 at
-    # 4 Hz, H100, benchmarks/throughput.py, session 32).
+    # 4 Hz, H100, benchmarks/throughput.py, session 32). The compacted kernels
+    # (session 35) take it in their first pass, where it decides sides without
+    # the iterations, and leave it out of the whole solve on the buffer
+    # (:func:`_passes`).
     closed_form: bool | None = None
 
 
@@ -482,7 +487,7 @@ def compacted(mask, operands, fn, default, chunk: int):
     return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
 
 
-def gathered(mask, operands, fn, default, size: int):
+def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere, for at most
     ``size`` masked elements (a static int; where more are masked, those past
     the first ``size`` keep ``default``).
@@ -494,9 +499,21 @@ def gathered(mask, operands, fn, default, size: int):
     its rank's result), this took 6.5 against 1.6 ms with the solve as ``fn``
     on 28 672 float32 elements, 3 584 of them masked (2-core AMD EPYC,
     session 33).
+
+    ``scatter``: find the masked elements by scattering each one's index to
+    its rank (one pass, for GPUs) instead of searching the ranks
+    (:func:`_of_ranks`, for XLA:CPU, which runs a scatter as a loop). On an
+    NVIDIA H200 the search over 3.7e6 ranks of 2.9e7 elements took 25
+    kernels and 2.1 ms per call for the two sides (4 Hz, session 35).
     """
     # sel[k]: the element of rank k; n (dropped when scattered) past the count.
-    sel = _of_ranks(_ranks(mask), jnp.arange(size, dtype=jnp.int32))
+    if scatter:
+        n = mask.shape[0]
+        rank = _ranks(mask)
+        sel = jnp.full(size, n, jnp.int32).at[jnp.where(mask, rank, size)].set(
+            jnp.arange(n, dtype=jnp.int32), mode="drop", unique_indices=True)
+    else:
+        sel = _of_ranks(_ranks(mask), jnp.arange(size, dtype=jnp.int32))
     sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
     return default.at[sel].set(fn(*sub), mode="drop")
 
@@ -507,7 +524,8 @@ def _vmappable_solver(solver: Solver, compact: bool):
     whose vmap flattens the batch into its elements (the solve is
     elementwise) and compacts (:func:`gathered`). Unbatched, it is the plain
     program (``compact=False``) or the compacted one (``compact=True``: what
-    the vmap rule calls, and :func:`solve` for large calls). The ranges
+    the vmap rule calls, and :func:`solve` for large calls), whose passes are
+    XLA's or Pallas kernels as ``solver.kernel`` says (:func:`_passes`). The ranges
     reach it unbatched: their own vmap rule (``jaxsafe.ranges._vmappable_ends``)
     flattens a vmapped call's copies first. Its
     derivative is that of the plain program (reached only at second order:
@@ -532,14 +550,15 @@ def _vmappable_solver(solver: Solver, compact: bool):
         run = jnp.isnan(first)
 
         # The elements that search are gathered into the smallest buffer
-        # that holds them (COMPACT_FRACTIONS of all); where none does, the
-        # plain program runs on all elements instead.
+        # that holds them
+        # (COMPACT_FRACTIONS of all, COMPACT_FRACTIONS_KERNEL for the kernels);
+        # where none does, the plain program runs on all elements instead.
         n = first.shape[0]
-        fractions = (COMPACT_FRACTIONS_KERNEL if solver.kernel in ("pallas", "interpret")
-                     else COMPACT_FRACTIONS)
+        kernels = solver.kernel in ("pallas", "interpret")
+        fractions = COMPACT_FRACTIONS_KERNEL if kernels else COMPACT_FRACTIONS
         sizes = sorted({max(1, int(np.ceil(f * n))) for f in fractions})
         count = jnp.sum(run)
-        branches = [functools.partial(gathered, run, operands, rest, first, size)
+        branches = [functools.partial(gathered, run, operands, rest, first, size, kernels)
                     for size in sizes]
         branches.append(lambda: jnp.where(run, rest(*operands), first))
         m = jax.lax.switch(sum((count > size).astype(jnp.int32) for size in sizes), branches)

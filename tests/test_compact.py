@@ -74,10 +74,12 @@ def test_vmapped_gradients_match_the_plain_program(states):
     np.testing.assert_allclose(g, g_plain, rtol=1e-9, atol=1e-9)
 
 
-def test_gathered_runs_fn_on_the_masked_elements_only():
+@pytest.mark.parametrize("scatter", [False, True])
+def test_gathered_runs_fn_on_the_masked_elements_only(scatter):
     """search.gathered: fn's values where masked (up to size of them), the
     default elsewhere and past the first size masked; fn sees only gathered
-    elements."""
+    elements. The masked elements found by a search of their ranks (CPU)
+    or by scattering them to their ranks (the kernels' path)."""
     x = jnp.arange(10.0)
     mask = jnp.array([0, 1, 1, 0, 0, 1, 0, 1, 0, 0], bool)
     seen = []
@@ -86,10 +88,10 @@ def test_gathered_runs_fn_on_the_masked_elements_only():
         seen.append(v.shape)
         return v * 10.0
 
-    out = np.asarray(search.gathered(mask, (x,), fn, -x, 4))
+    out = np.asarray(search.gathered(mask, (x,), fn, -x, 4, scatter))
     np.testing.assert_array_equal(out, np.where(mask, 10.0 * np.arange(10), -np.arange(10)))
     assert seen == [(4,)]
-    short = np.asarray(search.gathered(mask, (x,), fn, -x, 2))
+    short = np.asarray(search.gathered(mask, (x,), fn, -x, 2, scatter))
     np.testing.assert_array_equal(short, [0, 10, 20, -3, -4, -5, -6, -7, -8, -9])
 
 
