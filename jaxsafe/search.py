@@ -201,12 +201,18 @@ COMPACT_MIN_ELEMENTS = 8192
 # states at 4 Hz: 5.9 / 9.1 / 7.2 ms. A loop over chunks of 1024 instead
 # (:func:`compacted`) ran each chunk on one core: 13.2 against 6.9 ms for
 # 28 672 float32 elements in 7 chunks against the plain program (2-core AMD
-# EPYC, session 33; equal on one core).
-COMPACT_FRACTIONS = (1 / 8, 1 / 4)
+# EPYC, session 33; equal on one core). 1/32 (session 35) serves high
+# frequencies, where few sides are undecided (0.12% at 20 Hz, against 9.4 and
+# 10.0% of the upper and lower sides at 4 Hz): the range on 4096 x 7 float32
+# states at 20 Hz took 4.43 against 5.81 ms with (1/8, 1/4) alone, 7.05
+# against 7.13 ms at 4 Hz, and compiled in 36 to 38 s against 28 s (one
+# process, interleaved, 2-core AMD EPYC). A buffer of 1/10 ran the 4 Hz
+# states in 6.5 ms, but only because these states leave 10.0% undecided:
+# fitted to the benchmark, so not taken.
+COMPACT_FRACTIONS = (1 / 32, 1 / 8, 1 / 4)
 # The same for the Pallas kernels (Solver.kernel "pallas", what "auto" runs on
 # a CUDA GPU): a buffer's kernel compiles in about a second there, so finer
-# sizes cost little, and at high frequencies few elements search (0.03% of
-# the sides at 20 Hz). NVIDIA H200, session 35, 4194304 x 7 float32,
+# sizes cost little. NVIDIA H200, session 35, 4194304 x 7 float32,
 # benchmarks/kernels.py: 2.61e9 against 2.05e9 joint evaluations per second
 # with (1/8, 1/4) at 20 Hz, 1.41e9 against 1.40e9 at 4 Hz.
 COMPACT_FRACTIONS_KERNEL = (1 / 32, 1 / 16, 1 / 8, 1 / 4)
