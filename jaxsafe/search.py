@@ -515,9 +515,12 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     # sel[k]: the element of rank k; n (dropped when scattered) past the count.
     if scatter:
         n = mask.shape[0]
-        rank = _ranks(mask)
-        sel = jnp.full(size, n, jnp.int32).at[jnp.where(mask, rank, size)].set(
-            jnp.arange(n, dtype=jnp.int32), mode="drop", unique_indices=True)
+        index = jnp.arange(n, dtype=jnp.int32)
+        # Unmasked elements go to n + i, past every rank (< n) and each its
+        # own: the indices are unique, as the scatter is told, and every one
+        # at size or past it is dropped.
+        sel = jnp.full(size, n, jnp.int32).at[jnp.where(mask, _ranks(mask), n + index)].set(
+            index, mode="drop", unique_indices=True)
     else:
         sel = _of_ranks(_ranks(mask), jnp.arange(size, dtype=jnp.int32))
     sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
@@ -555,10 +558,10 @@ def _vmappable_solver(solver: Solver, compact: bool):
         first = first(*operands)
         run = jnp.isnan(first)
 
-        # The elements that search are gathered into the smallest buffer
-        # that holds them
-        # (COMPACT_FRACTIONS of all, COMPACT_FRACTIONS_KERNEL for the kernels);
-        # where none does, the plain program runs on all elements instead.
+        # The elements that search are gathered into the smallest buffer that
+        # holds them (COMPACT_FRACTIONS of all, COMPACT_FRACTIONS_KERNEL for
+        # the kernels); where none does, the plain program runs on all
+        # elements instead.
         n = first.shape[0]
         kernels = solver.kernel in ("pallas", "interpret")
         fractions = COMPACT_FRACTIONS_KERNEL if kernels else COMPACT_FRACTIONS
