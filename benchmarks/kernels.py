@@ -73,10 +73,13 @@ def _variant(name: str):
         elif name.startswith("pallas"):
             solver = solver._replace(
                 kernel="pallas" if jax.default_backend() == "gpu" else "interpret")
-            match = re.fullmatch(r"pallas(_plain)?(?:_b(\d+)_w(\d+))?(?:_f([\d.]+))?", name)
+            match = re.fullmatch(
+                r"pallas(_plain)?(?:_b(\d+)_w(\d+))?(?:_f([1-9]\d*(?:\.[1-9]\d*)*))?", name)
             if match is None:
                 raise ValueError(f"unknown variant {name!r}")
             plain, block, warps, fractions = match.groups()
+            if plain and fractions:
+                raise ValueError(f"variant {name!r}: the plain kernel has no buffers")
             if plain:
                 solver = solver._replace(compact=False)
             if block or fractions:

@@ -32,7 +32,9 @@ __all__ = ["blockwise"]
 # per second at 4 / 20 Hz: 128 over 4 warps 1.61e9 / 2.84e9, 64 over 2
 # 1.64e9 / 2.90e9 (also one per thread), 256 over 4 (the default before)
 # 1.41e9 / 2.63e9, 128 over 8 and 64 over 4 (half the threads idle)
-# 0.98e9 / 1.76e9 and 1.04e9 / 1.90e9.
+# 0.98e9 / 1.76e9 and 1.04e9 / 1.90e9. 128 over 4 rather than 64 over 2: the
+# two are within 2% in one run, and 4 warps per program is what the kernel
+# ran with before.
 BLOCK = 128
 NUM_WARPS = 4
 

@@ -24,6 +24,7 @@ one side (:class:`jaxsafe.certificates.Side`) with its derivative.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax
@@ -46,7 +47,7 @@ from jaxsafe.certificates import (
 from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
-           "COMPACT_FRACTIONS_KERNEL",
+           "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
            "gathered", "flattened_batch", "flattening_rule"]
 
@@ -67,8 +68,9 @@ class Solver(NamedTuple):
       unroll: the iterations unrolled (``True``), as a loop (``False``) or a
         loop of ``k`` iterations per trip (an int ``k >= 2``); XLA only.
       kernel: where each side's solve runs: ``"xla"`` (XLA's fusion of the
-        elementwise program), ``"pallas"`` (one Pallas kernel per block of
-        joints, :mod:`jaxsafe.blockwise`), ``"interpret"`` (that kernel in
+        elementwise program), ``"pallas"`` (Pallas kernels over blocks of
+        joints, :mod:`jaxsafe.blockwise`: one per side, or, compacted, a
+        first pass and a buffer's kernel per side), ``"interpret"`` (that kernel in
         Pallas' interpreter, any backend) or ``"auto"`` (``"pallas"`` when
         lowered for a CUDA GPU, ``"xla"`` elsewhere).
       compact: where a side's solve (vmapped calls: over all copies) has
@@ -79,8 +81,9 @@ class Solver(NamedTuple):
         (:func:`compacted`), an int >= 1.
       closed_form: take the closed-form end where it applies
         (:func:`jaxsafe.certificates.velocity_root`) instead of the root
-        finder's: ``True``, ``False``, or ``None``, in the XLA program and in
-        the compacted kernels' first pass but not in the plain Pallas kernel.
+        finder's: ``True``, ``False``, or ``None`` (in the XLA program and in
+        the compacted kernels' first pass, but not in the plain Pallas
+        kernel).
         Ends within ``CLOSED_FORM_RTOL`` of each other either way (both are
         within that of the root).
     """
@@ -126,9 +129,10 @@ class Solver(NamedTuple):
     unroll: bool | int = True
 
     # Where each side's solve runs: "xla" (the elementwise program above, fused by
-    # XLA), "pallas" (the same program as one Pallas kernel per block of joints,
-    # :mod:`jaxsafe.blockwise`), "interpret" (that kernel in Pallas' interpreter,
-    # for tests on any backend), or "auto": "pallas" when lowered for a CUDA GPU,
+    # XLA), "pallas" (the same program as Pallas kernels over blocks of joints,
+    # :mod:`jaxsafe.blockwise`; compacted where large, :func:`_passes`),
+    # "interpret" (those kernels in Pallas' interpreter, for tests on any
+    # backend), or "auto": "pallas" when lowered for a CUDA GPU,
     # "xla" elsewhere. On an H200 XLA:GPU's fusion of the solve ran 22x slower
     # than the kernel (benchmarks/kernels.py; its program is 5.5x larger, which
     # points at intermediates recomputed across fusions); the kernel keeps them
@@ -284,20 +288,20 @@ def solve(side: Side, dt, pos, vel, acc, solver: Solver):
             return _vmappable_solver(solver, large)(*operands)
         return _solve_elementwise(*operands, solver=solver)
 
-    def kernels(solver, *operands):
-        if solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS:
-            return _vmappable_solver(solver, True)(*operands)
-        return _solve_blockwise(solver, *operands)
+    def on_kernels(kernel_solver: Solver, *operands):
+        if kernel_solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS:
+            return _vmappable_solver(kernel_solver, True)(*operands)
+        return _solve_blockwise(kernel_solver, *operands)
 
     if kernel == "xla":
         return xla(side, dt, pos, vel, acc)
     if kernel in ("pallas", "interpret"):
-        return kernels(solver, side, dt, pos, vel, acc)
+        return on_kernels(solver, side, dt, pos, vel, acc)
     if not _has_cuda():  # "auto" (validated by check_solver)
         return xla(side, dt, pos, vel, acc)
     on_gpu = solver._replace(kernel="pallas")
     return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
-                                      cuda=lambda *a: kernels(on_gpu, *a))
+                                      cuda=lambda *a: on_kernels(on_gpu, *a))
 
 
 def _has_cuda() -> bool:
@@ -332,20 +336,21 @@ def _solve_blockwise(solver: Solver, side: Side, dt, pos, vel, acc):
     return x, case == 2, case
 
 
-def _side_kernel(solver: Solver, fn, operands, out_dtypes):
+def _side_kernel(solver: Solver, fn: Callable, operands: tuple,
+                 out_dtypes: Sequence) -> list[jnp.ndarray]:
     """``fn(side, dt, pos, vel, acc)`` (elementwise, one array per
     ``out_dtypes``) as one Pallas kernel (:func:`jaxsafe.blockwise.blockwise`;
     in Pallas' interpreter where ``solver.kernel == "interpret"``). The side's
     bool field travels as 0 / 1 in the state's dtype."""
-    side, rest = operands[0], operands[1:]
-    dtype = rest[1].dtype
+    side, state = operands[0], operands[1:]  # state: (dt, pos, vel, acc)
+    dtype = state[1].dtype
 
     def kernel(*ops):
         s = Side(*ops[:len(side)])
         return fn(s._replace(p_finite=s.p_finite > 0.5), *ops[len(side):])
 
     fields = side._replace(p_finite=side.p_finite.astype(dtype))
-    return blockwise(kernel, (*fields, *rest), out_dtypes,
+    return blockwise(kernel, (*fields, *state), out_dtypes,
                      interpret=solver.kernel == "interpret")
 
 
@@ -493,6 +498,12 @@ def compacted(mask, operands, fn, default, chunk: int):
     return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
 
 
+# The scatter of :func:`gathered` sends unmasked elements to ``n + i``, an
+# int32 up to 2n - 1: it must not wrap (a negative index is taken from the end,
+# even where out-of-range indices are dropped).
+SCATTER_MAX_ELEMENTS = 2**30
+
+
 def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere, for at most
     ``size`` masked elements (a static int; where more are masked, those past
@@ -507,14 +518,17 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     session 33).
 
     ``scatter``: find the masked elements by scattering each one's index to
-    its rank (one pass, for GPUs) instead of searching the ranks
-    (:func:`_of_ranks`, for XLA:CPU, which runs a scatter as a loop). On an
-    NVIDIA H200 the search over 3.7e6 ranks of 2.9e7 elements took 25
-    kernels and 2.1 ms per call for the two sides (4 Hz, session 35).
+    its rank (one pass; the compacted kernels' path, ``Solver.kernel``
+    ``"pallas"`` or ``"interpret"``) instead of searching the ranks
+    (:func:`_of_ranks`; the XLA program, for XLA:CPU, which runs a scatter
+    as a loop). On an NVIDIA H200 the search over 3.7e6 ranks of 2.9e7
+    elements took 25 kernels and 2.1 ms per call for the two sides (4 Hz,
+    session 35). From ``SCATTER_MAX_ELEMENTS`` elements up the search is
+    used anyway (int32 indices).
     """
     # sel[k]: the element of rank k; n (dropped when scattered) past the count.
-    if scatter:
-        n = mask.shape[0]
+    n = mask.shape[0]
+    if scatter and n < SCATTER_MAX_ELEMENTS:
         index = jnp.arange(n, dtype=jnp.int32)
         # Unmasked elements go to n + i, past every rank (< n) and each its
         # own: the indices are unique, as the scatter is told, and every one
@@ -563,11 +577,11 @@ def _vmappable_solver(solver: Solver, compact: bool):
         # the kernels); where none does, the plain program runs on all
         # elements instead.
         n = first.shape[0]
-        kernels = solver.kernel in ("pallas", "interpret")
-        fractions = COMPACT_FRACTIONS_KERNEL if kernels else COMPACT_FRACTIONS
+        on_kernels = solver.kernel in ("pallas", "interpret")
+        fractions = COMPACT_FRACTIONS_KERNEL if on_kernels else COMPACT_FRACTIONS
         sizes = sorted({max(1, int(np.ceil(f * n))) for f in fractions})
         count = jnp.sum(run)
-        branches = [functools.partial(gathered, run, operands, rest, first, size, kernels)
+        branches = [functools.partial(gathered, run, operands, rest, first, size, on_kernels)
                     for size in sizes]
         branches.append(lambda: jnp.where(run, rest(*operands), first))
         m = jax.lax.switch(sum((count > size).astype(jnp.int32) for size in sizes), branches)
@@ -584,7 +598,7 @@ def _vmappable_solver(solver: Solver, compact: bool):
     return solve
 
 
-def _passes(solver: Solver):
+def _passes(solver: Solver) -> tuple[Callable, Callable]:
     """``(first, rest)``: the compacted solve's two passes, each a function of
     ``(side, dt, pos, vel, acc)`` returning one array: the first pass's ends
     (:func:`_first_ends`, NaN where undecided) and the whole solve's (+inf
@@ -592,9 +606,14 @@ def _passes(solver: Solver):
     ``solver.kernel`` is ``"pallas"`` or ``"interpret"`` (the loop rolled
     there, as in :func:`_solve_blockwise`). The rest leaves the closed form
     out: it runs on the elements the first pass left, where the closed-form
-    end is not taken, so it would only cost a residual. In the XLA program
-    that made the range on 4096 x 7 float32 4 Hz states 5.51 against 5.78 ms
-    (same values; one process, interleaved, 2-core AMD EPYC, session 35)."""
+    end is not taken, so it would only cost a residual. The ends are those
+    of the solve with the closed form wherever the two passes, compiled
+    apart, round alike (no difference at all on the benchmark's 4096 x 7
+    float32 4 Hz states); where a pass rounds the closed form's test the
+    other way, the rest returns the root instead of the closed-form end,
+    both accepted and within ``CLOSED_FORM_RTOL`` of each other. In the XLA
+    program it made the range on those states 5.51 against 5.78 ms (one
+    process, interleaved, 2-core AMD EPYC, session 35)."""
     def rest_end(*operands, solver):
         x, infeasible, _ = _solve_elementwise(*operands, solver=solver)
         return jnp.where(infeasible, jnp.inf, x)

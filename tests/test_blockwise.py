@@ -1,6 +1,8 @@
-"""The solve as one Pallas kernel (jaxsafe.blockwise): same ranges, status and
-gradients as XLA's fusion of it, batching folded into the element axis, and a
-kernel that lowers to Triton for CUDA GPUs (checked here without a GPU)."""
+"""The solve as Pallas kernels (jaxsafe.blockwise): the plain kernel gives the
+same ranges, status and gradients as XLA's fusion of the solve, batching folds
+into the element axis, large calls compact (a first-pass kernel and a
+buffer's), and the kernels lower to Triton for CUDA GPUs (checked here
+without a GPU)."""
 
 import jax
 import jax.numpy as jnp
@@ -14,9 +16,12 @@ from jaxsafe import blockwise, certificates, search
 
 def _solver(kernel: str) -> js.Solver:
     """The solver settings with ``kernel``, the loop as the comparisons run it
-    (ROLLED), and no closed-form end, which the kernel leaves out by default
-    (``Solver.closed_form``), so both sides run the same program."""
-    return js.Solver(kernel=kernel, unroll=ROLLED, closed_form=False)
+    (ROLLED), no closed-form end, which the plain kernel leaves out by
+    default (``Solver.closed_form``), and no compaction (the rolled loop
+    solves both sides in one solve, over 8192 elements for _states), so both
+    sides run the same plain program; the compacted kernels are tested
+    below."""
+    return js.Solver(kernel=kernel, unroll=ROLLED, closed_form=False, compact=False)
 
 
 def _states(dtype, freq=4.0, steps=30, robots=24):
@@ -30,8 +35,8 @@ def _states(dtype, freq=4.0, steps=30, robots=24):
 
 
 # The XLA side of each comparison runs the solver's loop rolled (unroll=False):
-# the kernel's body is that rolled loop (search._solve_blockwise; it ignores
-# ``unroll``), and the rolled program compiles in a fraction of the unrolled
+# the kernels' body is that rolled loop (search._solve_blockwise and
+# search._passes ignore ``unroll``), and the rolled program compiles in a fraction of the unrolled
 # one's time (rolled and unrolled XLA programs may round apart:
 # search.py, Solver.unroll).
 ROLLED = False
@@ -92,14 +97,17 @@ def test_vmap_folds_the_batch_into_one_flat_kernel():
     np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
 
 
-@pytest.mark.slow  # 46 s on the 2-core CPU; the Triton lowering below is checked in CI
-def test_large_calls_run_the_kernels_compacted():
+def test_large_calls_run_the_kernels_compacted(monkeypatch):
     """From COMPACT_MIN_ELEMENTS elements per side the kernels compact
     (search._passes): a first-pass kernel, then the whole solve's kernel on
     the smallest buffer that holds the undecided elements (a kernel per
     buffer size, and one over all elements where none does). Same ends and
-    status as XLA's plain program. Reachable 4 Hz iiwa states: 8 to 10% of
-    the sides search there, so a buffer, not the plain kernel, runs."""
+    status as XLA's plain program (the loop rolled, as in the kernels; the
+    closed form taken, as by default). One buffer of 1/8 here (the defaults compile four,
+    which doubles the interpreter's compile time): reachable 4 Hz iiwa states
+    leave 8 to 10% of the sides undecided, so the buffer, not the kernel
+    over all elements, runs."""
+    monkeypatch.setattr(search, "COMPACT_FRACTIONS_KERNEL", (1 / 8,))
     dt = 0.25
     lim = js.JointLimits.iiwa7(dt)
     batch = 40
@@ -112,18 +120,18 @@ def test_large_calls_run_the_kernels_compacted():
     kernels = js.Solver(kernel="interpret")
     f = jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
         lim, dt, p, v, a, solver=kernels))
-    sizes = {int(np.ceil(k * p.size)) for k in search.COMPACT_FRACTIONS_KERNEL}
-    assert len(_pallas_calls(jax.make_jaxpr(f)(p, v, a))) == 2 * (2 + len(sizes))
-    # the premise: the upper sides left undecided fit a buffer
-    upper = certificates.sides(lim, dt, p.dtype)[0]
-    upper = certificates.Side(*(jnp.broadcast_to(x, p.shape).reshape(-1) for x in upper))
-    first = search._first_ends(upper, jnp.full(p.size, dt), p.reshape(-1), v.reshape(-1),
-                               a.reshape(-1), solver=js.Solver())
-    undecided = float(jnp.mean(jnp.isnan(first)))
-    assert min(search.COMPACT_FRACTIONS_KERNEL) < undecided <= max(
-        search.COMPACT_FRACTIONS_KERNEL), undecided
+    # per side: the first pass, the buffer's kernel and the kernel over all
+    assert len(_pallas_calls(jax.make_jaxpr(f)(p, v, a))) == 2 * 3
+    # the premise: each side's undecided elements fit the buffer
+    for side, sign in zip(certificates.sides(lim, dt, p.dtype), (1.0, -1.0)):
+        side = certificates.Side(*(jnp.broadcast_to(x, p.shape).reshape(-1) for x in side))
+        first = search._first_ends(side, jnp.full(p.size, dt), sign * p.reshape(-1),
+                                   sign * v.reshape(-1), sign * a.reshape(-1),
+                                   solver=js.Solver())
+        undecided = float(jnp.mean(jnp.isnan(first)))
+        assert 0.01 < undecided <= 1 / 8, undecided
     lo, hi, status = (np.asarray(x) for x in f(p, v, a))
-    plain = js.Solver(kernel="xla", unroll=ROLLED, compact=False)
+    plain = js.Solver(kernel="xla", unroll=ROLLED, compact=False)  # the kernels' loop
     rlo, rhi, rstatus = (np.asarray(x) for x in jax.jit(
         lambda p, v, a: js.safe_acceleration_range_with_status(lim, dt, p, v, a,
                                                                solver=plain))(p, v, a))

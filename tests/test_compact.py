@@ -74,12 +74,16 @@ def test_vmapped_gradients_match_the_plain_program(states):
     np.testing.assert_allclose(g, g_plain, rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize("scatter", [False, True])
-def test_gathered_runs_fn_on_the_masked_elements_only(scatter):
+@pytest.mark.parametrize("scatter,scatter_max", [(False, None), (True, None), (True, 10)])
+def test_gathered_runs_fn_on_the_masked_elements_only(scatter, scatter_max, monkeypatch):
     """search.gathered: fn's values where masked (up to size of them), the
     default elsewhere and past the first size masked; fn sees only gathered
-    elements. The masked elements found by a search of their ranks (CPU)
-    or by scattering them to their ranks (the kernels' path)."""
+    elements. The masked elements found by a search of their ranks (CPU),
+    by scattering them to their ranks (the kernels' path), or by the search
+    again where the scatter's int32 indices could wrap (here: from 10
+    elements, SCATTER_MAX_ELEMENTS patched)."""
+    if scatter_max is not None:
+        monkeypatch.setattr(search, "SCATTER_MAX_ELEMENTS", scatter_max)
     x = jnp.arange(10.0)
     mask = jnp.array([0, 1, 1, 0, 0, 1, 0, 1, 0, 0], bool)
     seen = []
