@@ -186,6 +186,7 @@ class Solver(NamedTuple):
 
 
 KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
+PALLAS_KERNELS = ("pallas", "interpret")  # the values that run the Pallas kernels
 
 # Solves compact from this many elements up (Solver, compact; a side's solve,
 # over all copies where vmapped): below it the time saved is small against
@@ -288,20 +289,20 @@ def solve(side: Side, dt, pos, vel, acc, solver: Solver):
             return _vmappable_solver(solver, large)(*operands)
         return _solve_elementwise(*operands, solver=solver)
 
-    def on_kernels(kernel_solver: Solver, *operands):
+    def kernels(kernel_solver: Solver, *operands):
         if kernel_solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS:
             return _vmappable_solver(kernel_solver, True)(*operands)
         return _solve_blockwise(kernel_solver, *operands)
 
     if kernel == "xla":
         return xla(side, dt, pos, vel, acc)
-    if kernel in ("pallas", "interpret"):
-        return on_kernels(solver, side, dt, pos, vel, acc)
+    if kernel in PALLAS_KERNELS:
+        return kernels(solver, side, dt, pos, vel, acc)
     if not _has_cuda():  # "auto" (validated by check_solver)
         return xla(side, dt, pos, vel, acc)
     on_gpu = solver._replace(kernel="pallas")
     return jax.lax.platform_dependent(side, dt, pos, vel, acc, default=xla,
-                                      cuda=lambda *a: on_kernels(on_gpu, *a))
+                                      cuda=lambda *a: kernels(on_gpu, *a))
 
 
 def _has_cuda() -> bool:
@@ -528,15 +529,16 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     """
     # sel[k]: the element of rank k; n (dropped when scattered) past the count.
     n = mask.shape[0]
+    rank = _ranks(mask)
     if scatter and n < SCATTER_MAX_ELEMENTS:
         index = jnp.arange(n, dtype=jnp.int32)
         # Unmasked elements go to n + i, past every rank (< n) and each its
         # own: the indices are unique, as the scatter is told, and every one
         # at size or past it is dropped.
-        sel = jnp.full(size, n, jnp.int32).at[jnp.where(mask, _ranks(mask), n + index)].set(
+        sel = jnp.full(size, n, jnp.int32).at[jnp.where(mask, rank, n + index)].set(
             index, mode="drop", unique_indices=True)
     else:
-        sel = _of_ranks(_ranks(mask), jnp.arange(size, dtype=jnp.int32))
+        sel = _of_ranks(rank, jnp.arange(size, dtype=jnp.int32))
     sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
     return default.at[sel].set(fn(*sub), mode="drop")
 
@@ -577,7 +579,7 @@ def _vmappable_solver(solver: Solver, compact: bool):
         # the kernels); where none does, the plain program runs on all
         # elements instead.
         n = first.shape[0]
-        on_kernels = solver.kernel in ("pallas", "interpret")
+        on_kernels = solver.kernel in PALLAS_KERNELS
         fractions = COMPACT_FRACTIONS_KERNEL if on_kernels else COMPACT_FRACTIONS
         sizes = sorted({max(1, int(np.ceil(f * n))) for f in fractions})
         count = jnp.sum(run)
@@ -618,22 +620,18 @@ def _passes(solver: Solver) -> tuple[Callable, Callable]:
         x, infeasible, _ = _solve_elementwise(*operands, solver=solver)
         return jnp.where(infeasible, jnp.inf, x)
 
-    if solver.kernel not in ("pallas", "interpret"):
+    if solver.kernel not in PALLAS_KERNELS:
         bare = solver._replace(closed_form=False)
         return (lambda *o: _one_kernel(_first_ends(*o, solver=solver)),
                 lambda *o: _one_kernel(rest_end(*o, solver=bare)))
     rolled = solver._replace(unroll=False)
     bare = rolled._replace(closed_form=False)
 
-    def first(*operands):
-        return _side_kernel(solver, lambda *o: (_first_ends(*o, solver=rolled),), operands,
-                            (operands[2].dtype,))[0]
+    def as_kernel(fn):  # one output, in the state's dtype
+        return lambda *o: _side_kernel(solver, lambda *a: (fn(*a),), o, (o[2].dtype,))[0]
 
-    def rest(*operands):
-        return _side_kernel(solver, lambda *o: (rest_end(*o, solver=bare),), operands,
-                            (operands[2].dtype,))[0]
-
-    return first, rest
+    return (as_kernel(functools.partial(_first_ends, solver=rolled)),
+            as_kernel(functools.partial(rest_end, solver=bare)))
 
 
 def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: bool = True):

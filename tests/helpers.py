@@ -1,4 +1,5 @@
-"""Shared test helpers: limit sets, action sequences, an independent checker."""
+"""Shared test helpers: limit sets, action sequences, an independent checker,
+reachable iiwa states and the compacted solve's undecided share."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxsafe as js
+from jaxsafe import certificates, search
 
 FREQUENCIES = (1.0, 2.5, 4.0, 10.0, 20.0, 120.0, 240.0, 1000.0)
 
@@ -94,3 +96,27 @@ def reference_violations(limits: js.JointLimits, dt: float, pos, vel, acc, setpo
         excess(jerk, jerk, "jerk")
         p, v, a = pos_at(T), vel_at(T), a1
     return worst
+
+
+def iiwa_rollout_states(dt: float, batch: int, steps: int, seed: int):
+    """``(pos, vel, acc)``, each ``(steps * batch, 7)``: the states after each
+    step of ``batch`` random iiwa rollouts from rest (actions uniform in
+    [-1, 1], ``PRNGKey(seed)``)."""
+    lim = js.JointLimits.iiwa7(dt)
+    z = jnp.zeros((batch, 7))
+    acts = jax.random.uniform(jax.random.PRNGKey(seed), (steps, batch, 7), minval=-1, maxval=1)
+    tr = jax.jit(lambda a: js.rollout(lim, dt, z, z, z, a))(acts)
+    return tuple(jnp.asarray(x[1:]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
+
+
+def undecided_shares(lim: js.JointLimits, dt: float, pos, vel, acc) -> tuple[float, float]:
+    """The share of the upper and of the lower sides that the compacted
+    solve's first pass (``search._first_ends``) leaves undecided."""
+    shares = []
+    for side, sign in zip(certificates.sides(lim, dt, pos.dtype), (1.0, -1.0)):
+        side = certificates.Side(*(jnp.broadcast_to(x, pos.shape).reshape(-1) for x in side))
+        first = search._first_ends(side, jnp.full(pos.size, dt), sign * pos.reshape(-1),
+                                   sign * vel.reshape(-1), sign * acc.reshape(-1),
+                                   solver=js.Solver())
+        shares.append(float(jnp.mean(jnp.isnan(first))))
+    return tuple(shares)

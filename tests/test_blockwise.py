@@ -8,10 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import actions, random_limits
+from helpers import actions, iiwa_rollout_states, random_limits, undecided_shares
 
 import jaxsafe as js
-from jaxsafe import blockwise, certificates, search
+from jaxsafe import blockwise, search
 
 
 def _solver(kernel: str) -> js.Solver:
@@ -112,10 +112,7 @@ def test_large_calls_run_the_kernels_compacted(monkeypatch):
     lim = js.JointLimits.iiwa7(dt)
     batch = 40
     steps = -(-search.COMPACT_MIN_ELEMENTS // (7 * batch)) + 1
-    z = jnp.zeros((batch, 7))
-    acts = jax.random.uniform(jax.random.PRNGKey(2), (steps, batch, 7), minval=-1, maxval=1)
-    tr = jax.jit(lambda a: js.rollout(lim, dt, z, z, z, a))(acts)
-    p, v, a = (jnp.asarray(x[1:]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
+    p, v, a = iiwa_rollout_states(dt, batch, steps, seed=2)
     assert p.size >= search.COMPACT_MIN_ELEMENTS
     kernels = js.Solver(kernel="interpret")
     f = jax.jit(lambda p, v, a: js.safe_acceleration_range_with_status(
@@ -123,12 +120,7 @@ def test_large_calls_run_the_kernels_compacted(monkeypatch):
     # per side: the first pass, the buffer's kernel and the kernel over all
     assert len(_pallas_calls(jax.make_jaxpr(f)(p, v, a))) == 2 * 3
     # the premise: each side's undecided elements fit the buffer
-    for side, sign in zip(certificates.sides(lim, dt, p.dtype), (1.0, -1.0)):
-        side = certificates.Side(*(jnp.broadcast_to(x, p.shape).reshape(-1) for x in side))
-        first = search._first_ends(side, jnp.full(p.size, dt), sign * p.reshape(-1),
-                                   sign * v.reshape(-1), sign * a.reshape(-1),
-                                   solver=js.Solver())
-        undecided = float(jnp.mean(jnp.isnan(first)))
+    for undecided in undecided_shares(lim, dt, p, v, a):
         assert 0.01 < undecided <= 1 / 8, undecided
     lo, hi, status = (np.asarray(x) for x in f(p, v, a))
     plain = js.Solver(kernel="xla", unroll=ROLLED, compact=False)  # the kernels' loop

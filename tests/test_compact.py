@@ -6,9 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import iiwa_rollout_states, undecided_shares
 
 import jaxsafe as js
-from jaxsafe import certificates, search
+from jaxsafe import search
 
 DT = 0.05  # 20 Hz: a minority of the sides search, so both paths matter
 LIM = js.JointLimits.iiwa7(DT)
@@ -111,10 +112,7 @@ def test_large_unbatched_calls_match_the_plain_program(freq):
     lim = js.JointLimits.iiwa7(dt)
     batch = 40
     steps = -(-search.COMPACT_MIN_ELEMENTS // (7 * batch))
-    z = jnp.zeros((batch, 7))
-    acts = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, 7), minval=-1, maxval=1)
-    tr = jax.jit(lambda a: js.rollout(lim, dt, z, z, z, a))(acts)
-    pos, vel, acc = (jnp.asarray(x[1:]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc))
+    pos, vel, acc = iiwa_rollout_states(dt, batch, steps, seed=1)
     assert pos.size >= search.COMPACT_MIN_ELEMENTS - 7 * batch
     pos, vel, acc = (jnp.concatenate([x, x[:batch]]) for x in (pos, vel, acc))
     assert pos.size >= search.COMPACT_MIN_ELEMENTS
@@ -127,11 +125,7 @@ def test_large_unbatched_calls_match_the_plain_program(freq):
     plo, phi, pstatus = (np.asarray(x) for x in rng(PLAIN))
     # the premise: the upper sides the first pass leaves undecided fit the
     # buffer at 4 Hz, not at 1 Hz
-    upper = certificates.sides(lim, dt, pos.dtype)[0]
-    upper = certificates.Side(*(jnp.broadcast_to(f, pos.shape).reshape(-1) for f in upper))
-    first = search._first_ends(upper, jnp.full(pos.size, dt), pos.reshape(-1), vel.reshape(-1),
-                               acc.reshape(-1), solver=js.Solver())
-    undecided = float(jnp.mean(jnp.isnan(first)))
+    undecided = undecided_shares(lim, dt, pos, vel, acc)[0]
     assert (undecided <= max(search.COMPACT_FRACTIONS)) == (freq == 4.0), undecided
     np.testing.assert_array_equal(status, pstatus)
     np.testing.assert_allclose(lo, plo, rtol=0, atol=ATOL)
