@@ -703,11 +703,11 @@ def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: b
     # bottom's always is unless flagged) but above the target, the start
     # itself is the end: case 3 (the tail) or 4 (the bottom), which only
     # states inside the float32 margin band reach. A closed-form end
-    # (:func:`_closed_form_end`) is the end wherever it is taken, like a cap
+    # (:func:`_closed_form_point`) is the end wherever it is taken, like a cap
     # accepted at the lowest target.
     low_target = _lowest_target(pos.dtype)
-    closed, x_c = _closed_form_end(solver, side, dt, pos, vel, acc, parts, bottom, top, cap,
-                                   r_cap)
+    use_c, x_c = _closed_form_point(solver, side, dt, pos, vel, acc, bottom, top, cap)
+    closed = use_c & (largest(parts(x_c)) <= low_target)
     infeasible = (r_bot > flag_tol) & (r_cap > low_target) & ~closed
     cap_ok = g_cap <= 0
     case = jnp.where(cap_ok, jnp.where(cap >= top, 1, 0),
@@ -733,46 +733,49 @@ def _lowest_target(dtype) -> float:
 
 def _first_ends(side: Side, dt, pos, vel, acc, solver: Solver):
     """The end of :func:`_solve_elementwise` where it needs neither the
-    bottom's nor the tail's residual, NaN elsewhere: the cap where it is
-    accepted at the lowest target (``(0.5 - SEARCH_MARGIN) * tol``, accepted
-    at every level), the closed-form end where it is taken
-    (:func:`_closed_form_end`). Neither is ever flagged. Two residuals per
-    element (the cap's and the closed form's) against four before the root
-    finder in the whole solve."""
+    bottom's nor the tail's residual, NaN elsewhere, from one residual per
+    element: the closed-form point where it applies (:func:`_closed_form_point`)
+    and is accepted at the lowest target, ``(0.5 - SEARCH_MARGIN) * tol``
+    (accepted at every level); elsewhere the cap where it is accepted there.
+    Neither is ever flagged. Where the closed-form point applies, the cap is
+    not accepted (the velocity part rejects it), so its residual is not needed
+    to decide; the first pass had evaluated both, two residuals per element
+    (session 36), against four before the root finder in the whole solve."""
     low_target = _lowest_target(pos.dtype)
     bottom, top, cap = search_bounds(side, dt, pos, vel, acc)
-
-    def parts(x):
-        return residual_parts(side, dt, pos, vel, acc, x)
-
-    r_cap = largest(parts(cap))
-    closed, x_c = _closed_form_end(solver, side, dt, pos, vel, acc, parts, bottom, top, cap,
-                                   r_cap)
-    return jnp.where(closed, x_c, jnp.where(r_cap <= low_target, cap, jnp.nan))
+    use_c, x_c = _closed_form_point(solver, side, dt, pos, vel, acc, bottom, top, cap)
+    x = jnp.where(use_c, x_c, cap)
+    accepted = largest(residual_parts(side, dt, pos, vel, acc, x)) <= low_target
+    return jnp.where(accepted, x, jnp.nan)
 
 
-def _closed_form_end(solver: Solver, side: Side, dt, pos, vel, acc, parts, bottom, top, cap,
-                     r_cap):
-    """``(closed, x)``: where ``closed``, the closed-form end ``x`` of
-    :func:`_solve_elementwise`; nowhere where ``solver.closed_form`` is False.
+def _closed_form_point(solver: Solver, side: Side, dt, pos, vel, acc, bottom, top, cap):
+    """``(applies, x)``: where ``applies`` and ``x`` is accepted at the lowest
+    target, ``(0.5 - SEARCH_MARGIN) * tol``, ``x`` is the end of
+    :func:`_solve_elementwise` (case 0), whatever the cap's, the bottom's and
+    the tail's residuals; it applies nowhere where ``solver.closed_form`` is
+    False.
 
     ``x`` is the closed-form root of the velocity part (velocity_root) for
-    the lowest target, ``(0.5 - SEARCH_MARGIN) * tol``, less half its
-    bracket: where the cap is not accepted at that target but ``x`` is, and
-    ``x`` lies above the velocity certificate's next setpoint (clipped into
-    the bounds; it bounds the certificate tail, so ``x`` is above the start of
-    any search) and below the cap, ``x`` is the end (case 0): the velocity
-    part rejects every setpoint ``CLOSED_FORM_RTOL`` of its magnitude above
-    it, and the root finder is not needed. Like a cap accepted at that
+    the lowest target, less half its bracket. It applies where it is found,
+    lies above the velocity certificate's next setpoint (clipped into the
+    bounds; it bounds the certificate tail, so ``x`` is above the start of
+    any search) and below the cap. The velocity part rejects every setpoint
+    ``CLOSED_FORM_RTOL`` of its magnitude above it
+    (``tests/test_closed_form.py``), the cap included, so an accepted ``x`` is
+    the end and the root finder is not needed. Like a cap accepted at that
     target, it is the end whatever the level, so it needs neither the
-    bottom's nor the tail's residual: the C path (js_solve) takes it before
-    evaluating either. On reachable iiwa states it decides 6 / 21 / 49 / 18 /
-    5 % of the upper sides at 1 / 2.5 / 4 / 10 / 20 Hz, all that the root
-    finder would search there otherwise but 94 / 63 / 9.2 / 1.4 / 0.03 %
-    (4096 x 7, float64, session 33). It depends on no residual but its own,
-    so XLA:CPU keeps the solve one kernel: aimed at the level-dependent
-    target (session 32) it split the kernel, and the unbatched range took
-    1.4x the time.
+    bottom's nor the tail's residual, nor the cap's: the C path (js_solve)
+    takes it before evaluating any of them. (Until session 36 the cap's
+    residual was tested first; on 358 400 reachable states per frequency
+    (1 to 120 Hz, iiwa and random limits, float64) no cap was accepted where
+    the closed form applies, so the order changes no end there.) On
+    reachable iiwa states it decides 6 / 21 / 49 / 18 / 5 % of the upper
+    sides at 1 / 2.5 / 4 / 10 / 20 Hz, all that the root finder would search
+    there otherwise but 94 / 63 / 9.2 / 1.4 / 0.03 % (4096 x 7, float64,
+    session 33). It depends on no residual but its own, so XLA:CPU keeps the
+    solve one kernel: aimed at the level-dependent target (session 32) it
+    split the kernel, and the unbatched range took 1.4x the time.
     """
     if solver.closed_form is False:
         return jnp.zeros(jnp.shape(cap), bool), cap
@@ -781,9 +784,7 @@ def _closed_form_end(solver: Solver, side: Side, dt, pos, vel, acc, parts, botto
     x_c, found = velocity_root(side, dt, vel, acc, side.v_lim + low_target * side.v_scale,
                                CLOSED_FORM_RTOL[dtype])
     above_tail = x_c > jnp.clip(velocity_tail(side, dt, pos, vel, acc), bottom, top)
-    closed = ((r_cap > low_target) & found & above_tail & (x_c < cap)
-              & (largest(parts(x_c)) <= low_target))
-    return closed, x_c
+    return found & above_tail & (x_c < cap), x_c
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))

@@ -591,18 +591,14 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     *infeasible = 0;
     if (js_top_is_clear(s, dt, pos, vel, acc, top)) return top; /* case 1 */
     double cap = js_clip(js_accepted_upper_bound(s, dt, pos, vel, acc, tol), bottom, top);
-    double p_cap[3], p_bot[3], p_tail[3], r_cap, r_bot, r_tail;
-    js_residual_lazy(s, dt, pos, vel, acc, cap, p_cap, &r_cap);
     /* The search target (tolerances.SEARCH_MARGIN) lies in [tol / 4, 3 tol / 4]:
-     * a cap at or below tol / 4 is returned whatever the level (case 1 if
-     * cap == top, else case 0), and then the side is not flagged, whatever the
-     * bottom's residual. */
+     * a point accepted at or below tol / 4 is accepted at every level. */
     const double low_target = (0.5 - JS_SEARCH_MARGIN) * tol;
-    if (r_cap <= low_target) return cap;
-    /* search._closed_form_end: the closed-form root of the velocity part, for
-     * the lowest target; where it is accepted (above the velocity
-     * certificate's next setpoint, below the cap), it is the end, whatever
-     * the bottom's and the tail's residuals. */
+    /* search._closed_form_point: the closed-form root of the velocity part,
+     * for the lowest target; where it lies above the velocity certificate's
+     * next setpoint and below the cap, and is accepted there, it is the end,
+     * whatever the cap's, the bottom's and the tail's residuals (the
+     * velocity part rejects the cap then). */
     double xc;
     if (js_velocity_root(s, dt, vel, acc, s->v_lim + low_target * s->v_scale,
                          JS_CLOSED_FORM_RTOL, &xc)
@@ -611,6 +607,12 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
         js_residual_lazy(s, dt, pos, vel, acc, xc, cc, &gc);
         if (gc <= low_target) return xc;
     }
+    double p_cap[3], p_bot[3], p_tail[3], r_cap, r_bot, r_tail;
+    js_residual_lazy(s, dt, pos, vel, acc, cap, p_cap, &r_cap);
+    /* A cap accepted at the lowest target is returned whatever the level
+     * (case 1 if cap == top, else case 0), and then the side is not flagged,
+     * whatever the bottom's residual. */
+    if (r_cap <= low_target) return cap;
     int known_bot = js_residual_lazy(s, dt, pos, vel, acc, bottom, p_bot, &r_bot);
     *infeasible = r_bot > tol;
     if (*infeasible) return bottom; /* case 2 */
