@@ -50,6 +50,9 @@ MODES = ("random", "bang", "const")
 FIELDS = ("pos", "vel", "acc", "jerk")
 # The issue's continuous-time guarantee, as a fraction of the span: a joint
 # whose worst excess passes it counts as violating.
+# Flagged robot-joints listed (with their states) in the results: enough to
+# replay and diagnose each kind, few enough to keep the file small.
+MAX_FLAGGED_LISTED = 50
 GUARANTEE = {np.dtype(np.float64): 1e-9, np.dtype(np.float32): 1e-4}
 
 
@@ -167,8 +170,10 @@ def _float64(limits, dt):
 
 def _check_step(limits, dt, lim64, dt64, carry, action):
     """One decision step of every robot: range, setpoint, exact checks."""
-    (p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts = carry
+    ((p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts,
+     flags) = carry
     lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
+    flags = _record_flags(flags, status, (p, v, a))
     a_next = js.action_to_acceleration(action, lo, hi)
     p1, v1, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
     # Exact check of the setpoint trajectory, integrated in float64.
@@ -193,7 +198,29 @@ def _check_step(limits, dt, lim64, dt64, carry, action):
         (lo > hi).sum(), (~jnp.isfinite(lo) | ~jnp.isfinite(hi)).sum(), (status != 0).sum(),
     ])
     return ((p1, v1, a_next, p_err, v_err), (p64n, v64n, an64, p64_lo, v64_lo),
-            jnp.maximum(worst, new), jnp.maximum(worst_local, local), counts)
+            jnp.maximum(worst, new), jnp.maximum(worst_local, local), counts, flags)
+
+
+class Flags(NamedTuple):
+    """Where each robot-joint was first flagged (status not OK): ``step`` (-1:
+    never), ``status``, the state then (``at``: pos, vel, acc) and the state
+    one decision step before (``before``; the start where flagged at step 0),
+    whose chosen setpoint led there; ``t`` counts the steps and ``last`` holds
+    the previous step's state."""
+    t: jax.Array
+    step: jax.Array
+    status: jax.Array
+    before: jax.Array  # (3, robots, 7)
+    at: jax.Array  # (3, robots, 7)
+    last: jax.Array  # (3, robots, 7)
+
+
+def _record_flags(flags: Flags, status, state) -> Flags:
+    state = jnp.stack(state)
+    new = (status != 0) & (flags.step < 0)
+    return Flags(flags.t + 1, jnp.where(new, flags.t, flags.step),
+                 jnp.where(new, status, flags.status),
+                 jnp.where(new, flags.last, flags.before), jnp.where(new, state, flags.at), state)
 
 
 def _initial_carry(pos0, vel0=None, acc0=None):
@@ -202,14 +229,17 @@ def _initial_carry(pos0, vel0=None, acc0=None):
     acc0 = z if acc0 is None else acc0
     z64 = z.astype(jnp.float64)
     f64 = lambda x: x.astype(jnp.float64)  # noqa: E731
+    start = jnp.stack([pos0, vel0, acc0])
+    flags = Flags(jnp.zeros((), jnp.int32), jnp.full(pos0.shape, -1, jnp.int32),
+                  jnp.zeros(pos0.shape, jnp.int32), start, start, start)
     return ((pos0, vel0, acc0, z, z), (f64(pos0), f64(vel0), f64(acc0), z64, z64),
             jnp.full((4, *pos0.shape), -jnp.inf), jnp.full((2, *pos0.shape), -jnp.inf),
-            jnp.zeros(3, jnp.int64))
+            jnp.zeros(3, jnp.int64), flags)
 
 
 def _summary(carry):
-    _, _, worst, worst_local, counts = carry
-    return worst, worst_local.reshape(2, -1).max(1), counts
+    _, _, worst, worst_local, counts, flags = carry
+    return worst, worst_local.reshape(2, -1).max(1), counts, flags._replace(last=None)
 
 
 @jax.jit
@@ -276,13 +306,14 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
     local_all = np.full(2, -np.inf)
     counts_all = np.zeros(3, np.int64)
     cases = []  # (worst fraction, field, seed, robot)
+    flagged = []  # the first MAX_FLAGGED_LISTED flagged robot-joints
     moving = violating = 0
     t0 = time.perf_counter()
     for c in range(chunks):
         seed = seed0 + c
         out, info = _run(seed, robots, steps, dtype, device_actions, start=start)
         moving += info.get("moving", 0)
-        worst, local, counts = jax.device_get(out)
+        worst, local, counts, flags = jax.device_get(out)
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
         local_all = np.maximum(local_all, local)
         counts_all += counts
@@ -292,6 +323,12 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
         for r in np.argsort(score)[-10:]:
             cases.append((float(score[r]), FIELDS[int(per_robot[:, r].argmax())], seed, int(r)))
         cases = sorted(cases, reverse=True)[:10]
+        for r, j in zip(*np.nonzero(flags.step >= 0)):
+            if len(flagged) < MAX_FLAGGED_LISTED:
+                flagged.append({"replay": f"{seed}:{r}", "joint": int(j), "freq": float(
+                    info["freq"][r]), "step": int(flags.step[r, j]),
+                    "status": int(flags.status[r, j]),
+                    "before": flags.before[:, r, j].tolist(), "at": flags.at[:, r, j].tolist()})
         done = c + 1
         elapsed = time.perf_counter() - t0
         if progress is not None:
@@ -311,13 +348,13 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
             "empty_ranges": int(counts_all[0]), "nonfinite_outputs": int(counts_all[1]),
             "flagged_states": int(counts_all[2]), "violating_joints": violating,
             "worst_cases": [{"fraction": f, "field": k, "replay": f"{s}:{r}"}
-                            for f, k, s, r in cases]}
+                            for f, k, s, r in cases], "flagged": flagged}
 
 
 def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False,
            start: str = "rest") -> None:
     seed, robot = (int(x) for x in spec.split(":"))
-    (worst, _, counts), info = _run(seed, robots, steps, dtype, device_actions,
+    (worst, _, counts, _), info = _run(seed, robots, steps, dtype, device_actions,
                                     select=np.array([robot]), start=start)
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
@@ -384,6 +421,12 @@ def main(argv=None) -> int:
               f"{' --start moving' if args.start == 'moving' else ''}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
+    if out["flagged"]:
+        lines += ["", f"First flagged robot-joints (at most {MAX_FLAGGED_LISTED}; their states "
+                  "before and at the flag are in the json):", "",
+                  "| replay | joint | Hz | step | status |", "|---|---|---|---|---|"]
+        lines += [f"| {f['replay']} | {f['joint']} | {f['freq']:.3f} | {f['step']} | "
+                  f"{f['status']} |" for f in out["flagged"]]
     text = "\n".join(lines) + "\n"
     print(text)
     tag = (args.tag or info["platform"]) + ("_moving" if args.start == "moving" else "")

@@ -92,6 +92,9 @@ def _constants() -> str:
         f"#define JS_SEARCH_MARGIN {float(tolerances.SEARCH_MARGIN)!r}",
         "#define JS_CLOSED_FORM_RTOL "
         f"{float(tolerances.CLOSED_FORM_RTOL[np.dtype(np.float64)])!r}",
+        f"#define JS_CLOSED_FORM_ULPS {float(tolerances.CLOSED_FORM_ULPS)!r}",
+        "#define JS_RESIDUAL_RESOLUTION "
+        f"{float(tolerances.RESIDUAL_RESOLUTION[np.dtype(np.float64)])!r}",
     ])
 
 

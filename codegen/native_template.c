@@ -429,8 +429,11 @@ static inline int js_velocity_root(const jaxsafe_side *s, double dt, double vel,
         }
         top = s->j_dn;
     }
-    double half = 0.5 * rtol * fabs(xv);
-    if (!(half > 0 && xv + half <= top)) return 0;
+    double relative = rtol * fabs(xv);
+    double rounding = JS_CLOSED_FORM_ULPS * DBL_EPSILON
+                      * (dt * fabs(acc) + 2.0 * fabs(vel) + 2.0 * fabs(v_top)) / dt;
+    double half = 0.5 * js_max(relative, rounding);
+    if (!(relative > 0 && xv + half <= top)) return 0;
     *x = xv - half;
     return 1;
 }
@@ -551,8 +554,11 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
             }
             known_l = 1;
         }
-        /* Regula falsi on the part largest at xh. */
-        double secant = xh - gh * (xh - xl) / (gh - cl[part]);
+        /* Regula falsi on the part largest at xh, each end's value at least
+         * the residual's resolution from zero (search._illinois_on_parts). */
+        double g_h = js_max(gh, JS_RESIDUAL_RESOLUTION);
+        double g_l = js_min(cl[part], -JS_RESIDUAL_RESOLUTION);
+        double secant = xh - g_h * (xh - xl) / (g_h - g_l);
         double x = js_clip(isfinite(secant) ? secant : 0.5 * (xl + xh), xl, xh);
         double cx[3], gx;
         int known_x = js_residual_lazy(s, dt, pos, vel, acc, x, cx, &gx);

@@ -55,7 +55,7 @@ import numpy as np
 from jaxsafe._generated import kinematics as gen
 from jaxsafe.kinematics import interval_extrema, safe_sqrt, step
 from jaxsafe.limits import JointLimits
-from jaxsafe.tolerances import LIMIT_MARGIN
+from jaxsafe.tolerances import CLOSED_FORM_ULPS, LIMIT_MARGIN
 
 __all__ = ["Side", "sides", "residual_parts", "residual", "largest", "first_largest",
            "bounds", "accepted_upper_bound", "certificate_tail", "clipped_tail",
@@ -453,7 +453,9 @@ def velocity_root(side: Side, dt, vel, acc, v_top, rtol):
     range holds: the rebound floor it leaves out only raises the crossing
     setpoint, and so the peak. Its crossing of ``v_top`` is the larger root
     of a quadratic derived in ``codegen/derive.py``, ``x_v``; ``x`` is
-    ``x_v - h`` with ``h = rtol |x_v| / 2``, and ``found`` requires
+    ``x_v - h`` with ``h = max(rtol |x_v|, r) / 2``, ``r`` the rounding of
+    the velocity terms that cancel in ``x_v`` near 0 (``CLOSED_FORM_ULPS``),
+    and ``found`` requires ``x_v != 0`` and
     ``x_v + h`` inside the shape's range too. So where ``found``, the
     velocity part exceeds ``v_top`` at ``x + 2 h`` (up to the rounding of
     ``x_v``, a few ulps where the quadratic is well conditioned, as it is in
@@ -474,9 +476,13 @@ def velocity_root(side: Side, dt, vel, acc, v_top, rtol):
     ok_c = ok_c & ~negative & (x_c > 0) & (x_c <= knee)
     ok_r = ok_r & ~negative & (x_r > knee)
     x_v = jnp.where(ok_i, x_i, jnp.where(ok_c, x_c, jnp.where(ok_r, x_r, 0.0)))
-    half = 0.5 * rtol * jnp.abs(x_v)
+    relative = rtol * jnp.abs(x_v)
+    eps = float(np.finfo(np.dtype(x_v.dtype)).eps)
+    rounding = (CLOSED_FORM_ULPS * eps
+                * (dt * jnp.abs(acc) + 2.0 * jnp.abs(vel) + 2.0 * jnp.abs(v_top)) / dt)
+    half = 0.5 * jnp.maximum(relative, rounding)
     top = jnp.where(ok_i, 0.0, side.j_dn)  # where each shape's range ends
-    found = (ok_i | ok_c | ok_r) & (half > 0) & (x_v + half <= top)
+    found = (ok_i | ok_c | ok_r) & (relative > 0) & (x_v + half <= top)
     return jnp.where(found, x_v - half, 0.0), found
 
 

@@ -44,7 +44,13 @@ from jaxsafe.certificates import (
     velocity_root,
     velocity_tail,
 )
-from jaxsafe.tolerances import CLOSED_FORM_RTOL, FEASIBILITY_TOL, LIMIT_MARGIN, SEARCH_MARGIN
+from jaxsafe.tolerances import (
+    CLOSED_FORM_RTOL,
+    FEASIBILITY_TOL,
+    LIMIT_MARGIN,
+    RESIDUAL_RESOLUTION,
+    SEARCH_MARGIN,
+)
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
            "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS",
@@ -385,13 +391,22 @@ def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: boo
     secant through the maximum itself crawls along the flat part.
     Illinois: an end kept twice in a row has its values halved. A secant that
     is not finite (an infinite certificate peak at ``xh``) falls back to the
-    midpoint.
+    midpoint. The secant takes an end's value as at least
+    ``RESIDUAL_RESOLUTION`` away from zero: a value within the residual's
+    rounding of zero says only that the root is within the residual's
+    resolution of that end, and a secant through it moves less than that,
+    below an ulp of ``x`` or along a stretch where the rounded residual is
+    one value. There regula falsi stalled: 14 Illinois halvings did not move
+    the other end (session 36: float32 campaign states whose end came out
+    at the certificate tail, 9.5 rad/s^2 short, and the range empty).
     """
+    resolution = RESIDUAL_RESOLUTION[np.dtype(jnp.result_type(xl))]
 
     def body(_, carry):
         xl, cl, xh, gh, part, last = carry  # invariant: max(cl) <= 0 < gh
         low = jnp.where(part == 0, cl[0], jnp.where(part == 1, cl[1], cl[2]))
-        secant = xh - gh * (xh - xl) / (gh - low)
+        g_h, g_l = jnp.maximum(gh, resolution), jnp.minimum(low, -resolution)
+        secant = xh - g_h * (xh - xl) / (g_h - g_l)
         x = jnp.clip(jnp.where(jnp.isfinite(secant), secant, 0.5 * (xl + xh)), xl, xh)
         cx = parts(x)
         gx = largest(cx)

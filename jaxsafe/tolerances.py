@@ -9,7 +9,8 @@ state (:data:`FEASIBILITY_TOL`), how far float32 moves the limits inward
 
 import numpy as np
 
-__all__ = ["FEASIBILITY_TOL", "LIMIT_MARGIN", "SEARCH_MARGIN", "CLOSED_FORM_RTOL"]
+__all__ = ["FEASIBILITY_TOL", "LIMIT_MARGIN", "SEARCH_MARGIN", "CLOSED_FORM_RTOL",
+           "CLOSED_FORM_ULPS", "RESIDUAL_RESOLUTION"]
 
 # The root finder accepts a candidate only when its worst residual (a violation
 # as a fraction of the limit's span, vel_max - vel_min or pos_max - pos_min) is
@@ -70,3 +71,26 @@ SEARCH_MARGIN = 0.25
 # float32 search's own resolution.
 CLOSED_FORM_RTOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
                     np.dtype(np.float64): 1e-13}
+
+# The closed-form root's bracket is also never narrower than this many ulps
+# of the velocity terms that cancel in it, converted to a setpoint:
+# CLOSED_FORM_ULPS * eps * (dt |acc| + 2 |vel| + 2 |v_top|) / dt
+# (jaxsafe.certificates.velocity_root). Near x = 0 the root comes from
+# vel + dt acc / 2 - v_top, a difference of terms far larger than it, so its
+# rounding is absolute, not relative to the root: at 2.2 Hz, 0.1 rad/s and
+# -14 rad/s^2 ending at the velocity limit, the float32 root was 6.19e-5
+# rad/s^2, 6e-7 above the float32 residual's crossing (0.2 of these ulps),
+# so it was rejected and the root finder stalled on the residual's rounding
+# plateau, 2.8e-4 short; the range came out empty (session 36's float32 GPU
+# campaign, 7 robot-joints in 1e9 steps). 4: ten times the error seen. In
+# float64 the floor is about 1e-14 rad/s^2 on the iiwa.
+CLOSED_FORM_ULPS = 4.0
+
+# The root finder's secant (jaxsafe.search._illinois_on_parts) takes each
+# end's residual as at least this far from zero: one ulp of the residual's
+# parts, which are differences of peaks and limits over a span (magnitude
+# about 1 or less), so a value nearer zero is rounding. Without it, an end
+# within rounding of the root (a residual of 5e-12 in float32) made steps
+# below an ulp of the setpoint, and the other end never moved.
+RESIDUAL_RESOLUTION = {np.dtype(np.float32): float(np.finfo(np.float32).eps),
+                       np.dtype(np.float64): float(np.finfo(np.float64).eps)}

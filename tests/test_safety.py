@@ -123,7 +123,7 @@ def test_float32_campaign_replays_are_safe():
         batch.append(draw_chunk(seed, 4096, 2000, np.float32, select=np.array([robot]))[:4])
     cat = lambda *xs: np.concatenate(xs)  # noqa: E731
     limits = jax.tree_util.tree_map(cat, *[b[0] for b in batch])
-    worst, _, counts = run_chunk(limits, cat(*[b[1] for b in batch]),
+    worst, _, counts, _ = run_chunk(limits, cat(*[b[1] for b in batch]),
                                  cat(*[b[2] for b in batch]),
                                  jnp.asarray(np.concatenate([b[3] for b in batch], axis=1)))
     worst = np.asarray(worst).max(axis=-1)  # (pos, vel, acc, jerk) x replay
@@ -164,7 +164,7 @@ def test_moving_start_replays_degrade_gracefully():
     dt, pos0, vel0, acc0 = (cat(*[b[k] for b in batch]) for k in (1, 2, 4, 5))
     assert (vel0 != 0).any(axis=1).all()  # every replay starts moving
     acts = jnp.asarray(np.concatenate([b[3] for b in batch], axis=1))
-    worst, _, counts = run_chunk(limits, dt, pos0, acts, vel0, acc0)
+    worst, _, counts, _ = run_chunk(limits, dt, pos0, acts, vel0, acc0)
     worst = np.asarray(worst).max(axis=-1)  # (pos, vel, acc, jerk) x replay
     for spec, w in zip(MOVING_REPLAYS, worst.T):
         assert w[0] <= MOVING_START_EXCESS, f"{spec}: position excess {w[0]:.3g} of the span"
@@ -318,3 +318,59 @@ def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on():
                          js.safe_acceleration_range_with_status(one, dt, p1, v1, a1,
                                                                    unroll=False))
     assert (status1 == js.Status.OK).all() and (lo1 <= hi1).all(), (status1, hi1 - lo1)
+
+
+# States where session 36's 1e9-step float32 GPU campaign (65536 robots x
+# 1100 steps, `safety_campaign.py --device-actions`) first flagged a joint
+# EMPTY: (replay, joint, dt, limits (pos, vel, acc, jerk; min, max), state
+# (pos, vel, acc) reached by taking an end of the range one step before).
+# The root finder had stalled an end far short of its root: on a stretch where
+# the float32 residual rounds to one value just above the root, or where the
+# secant's step fell below an ulp of the setpoint (fixed:
+# tolerances.RESIDUAL_RESOLUTION), after a closed-form root near 0 was
+# rejected by its own rounding (fixed: tolerances.CLOSED_FORM_ULPS).
+EMPTY_IN_FLOAT32 = [
+    ('0:29264', 6, 0.12133967,
+     (-1.7307557, 2.7263522, -0.7440961, 1.0684581,
+      -28.44331, 21.222107, -300.39127, 342.94992),
+     (2.7259889, 0.09060651, -13.757655)),
+    ('0:55882', 4, 0.2963228,
+     (-1.7795157, 2.1133835, -2.092999, 3.2821522,
+      -15.411511, 23.361689, -91.98433, 109.46837),
+     (2.11257, 0.15103142, -15.145272)),
+    ('0:61353', 6, 0.29641435,
+     (-1.5910705, 1.3101152, -0.77206963, 1.16548,
+      -25.749357, 23.07776, -75.76862, 93.68427),
+     (1.2999328, 0.3859964, -7.813632)),
+    ('1:23974', 4, 0.53326255,
+     (-1.8065301, 1.7224395, -1.1812842, 1.318783,
+      -15.957977, 21.802677, -49.534748, 62.603844),
+     (1.7140218, 0.29948837, -5.553492)),
+    ('1:28842', 4, 0.6873518,
+     (-1.9795606, 1.8299828, -2.099126, 2.7760088,
+      -16.939186, 15.995706, -24.996107, 25.878115),
+     (0.2673206, -2.0256107, -1.0642886)),
+    ('1:55890', 6, 0.4216673,
+     (-1.8892648, 2.5892198, -1.9869106, 2.5757127,
+      -11.729278, 17.863901, -47.338165, 61.76574),
+     (2.5891325, 0.02288858, -9.532297)),
+    ('1:58543', 5, 0.44524065,
+     (-1.8969266, 2.3075173, -1.3283771, 1.8592166,
+      -26.33863, 20.321722, -71.77763, 94.36889),
+     (2.3054278, 0.16354126, -6.7014065)),
+]
+
+
+@pytest.mark.parametrize("unroll", [True, False])
+def test_float32_states_the_campaign_flagged_empty_have_a_range(unroll):
+    fields = ("pos_min", "pos_max", "vel_min", "vel_max", "acc_min", "acc_max", "jerk_min",
+              "jerk_max")
+    limits = js.JointLimits(**{name: np.array([row[3][k] for row in EMPTY_IN_FLOAT32],
+                                              np.float32) for k, name in enumerate(fields)})
+    dt = np.array([row[2] for row in EMPTY_IN_FLOAT32], np.float32)
+    pos, vel, acc = (np.array([row[4][k] for row in EMPTY_IN_FLOAT32], np.float32)
+                     for k in range(3))
+    lo, hi, status = (np.asarray(x) for x in js.safe_acceleration_range_with_status(
+        limits, dt, pos, vel, acc, unroll=unroll))
+    assert (status == js.Status.OK).all(), (status, lo, hi)
+    assert (lo <= hi).all()
