@@ -754,8 +754,9 @@ def _first_ends(side: Side, dt, pos, vel, acc, solver: Solver):
     (accepted at every level); elsewhere the cap where it is accepted there.
     Neither is ever flagged. Where the closed-form point applies, the cap is
     not accepted (the velocity part rejects it), so its residual is not needed
-    to decide; the first pass had evaluated both, two residuals per element
-    (session 36), against four before the root finder in the whole solve."""
+    to decide (until session 36 the first pass evaluated both, two
+    residuals per element); the whole solve takes four before the root
+    finder."""
     low_target = _lowest_target(pos.dtype)
     bottom, top, cap = search_bounds(side, dt, pos, vel, acc)
     use_c, x_c = _closed_form_point(solver, side, dt, pos, vel, acc, bottom, top, cap)
