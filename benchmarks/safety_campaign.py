@@ -48,11 +48,12 @@ RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 N_JOINTS = 7
 MODES = ("random", "bang", "const")
 FIELDS = ("pos", "vel", "acc", "jerk")
+# Flagged robot-joints listed (with their states) in the results, the first
+# by chunk and robot: enough to replay and diagnose each kind, few enough to
+# keep the file small.
+MAX_FLAGGED_LISTED = 50
 # The continuous-time guarantee, as a fraction of the span: a joint
 # whose worst excess passes it counts as violating.
-# Flagged robot-joints listed (with their states) in the results: enough to
-# replay and diagnose each kind, few enough to keep the file small.
-MAX_FLAGGED_LISTED = 50
 GUARANTEE = {np.dtype(np.float64): 1e-9, np.dtype(np.float32): 1e-4}
 
 
@@ -422,8 +423,8 @@ def main(argv=None) -> int:
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
     if out["flagged"]:
-        lines += ["", f"First flagged robot-joints (at most {MAX_FLAGGED_LISTED}; their states "
-                  "before and at the flag are in the json):", "",
+        lines += ["", f"Flagged robot-joints (the first {MAX_FLAGGED_LISTED} at most, by chunk and "
+                  "robot; their states before and at the flag are in the json):", "",
                   "| replay | joint | Hz | step | status |", "|---|---|---|---|---|"]
         lines += [f"| {f['replay']} | {f['joint']} | {f['freq']:.3f} | {f['step']} | "
                   f"{f['status']} |" for f in out["flagged"]]
