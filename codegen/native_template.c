@@ -410,7 +410,7 @@ static inline int js_larger_root(double qa, double qb, double qc, double *root) 
 /* certificates.velocity_root: 1 and the setpoint just below the one where
  * the velocity part reaches v_top into *x, where one of its three closed-form
  * shapes applies (certificates.velocity_root says why the end then lies
- * within rtol |x| above it, if *x is accepted). */
+ * within max(rtol |x|, its rounding) above it, if *x is accepted). */
 static inline int js_velocity_root(const jaxsafe_side *s, double dt, double vel, double acc,
                                    double v_top, double rtol, double *x) {
     double qa, qb, qc, xv, top;

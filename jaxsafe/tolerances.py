@@ -59,7 +59,8 @@ LIMIT_MARGIN = {np.dtype(np.float32): 2 * FEASIBILITY_TOL[np.dtype(np.float32)],
 SEARCH_MARGIN = 0.25
 
 # The width of the bracket around a closed-form root of the velocity part
-# (jaxsafe.certificates.velocity_root), as a fraction of its magnitude: the
+# (jaxsafe.certificates.velocity_root), as a fraction of its magnitude (never
+# narrower than CLOSED_FORM_ULPS, below): the
 # point it returns lies half of it below the root, and the velocity part
 # rejects the point half of it above, so an accepted point is within this of
 # the end, as close as the root finder's own ends (benchmarks/
