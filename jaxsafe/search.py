@@ -51,6 +51,7 @@ from jaxsafe.tolerances import (
     RESIDUAL_RESOLUTION,
     SEARCH_MARGIN,
 )
+from jaxsafe.xla_flags import fusion_emitters_off
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
            "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS",
@@ -71,8 +72,13 @@ class Solver(NamedTuple):
 
     Fields (the measurements behind each default are in the comments below):
       iterations: root-finder iterations (Illinois steps), an int >= 0.
-      unroll: the iterations unrolled (``True``), as a loop (``False``) or a
-        loop of ``k`` iterations per trip (an int ``k >= 2``); XLA only.
+      unroll: the iterations unrolled (``True``), as a loop (``False``), a
+        loop of ``k`` iterations per trip (an int ``k >= 2``), or ``None``
+        (the default): unrolled where XLA:CPU's fusion emitters are off
+        (:func:`jaxsafe.xla_flags.fusion_emitters_off`: call
+        :func:`jaxsafe.xla_flags.add_cpu_fusion_flag` before jax starts),
+        rolled elsewhere, since with them on the unrolled program does not
+        finish; resolved when the solver is validated; XLA only.
       kernel: where each side's solve runs: ``"xla"`` (XLA's fusion of the
         elementwise program), ``"pallas"`` (Pallas kernels over blocks of
         joints, :mod:`jaxsafe.blockwise`: one per side, or, compacted, a
@@ -132,7 +138,12 @@ class Solver(NamedTuple):
     # for each output, 3x the work (benchmarks/throughput.py measures the result).
     # The rolled loop solves both sides in one solve
     # (:func:`jaxsafe.ranges._pair_ends`).
-    unroll: bool | int = True
+    # The default, None, unrolls only where XLA:CPU's fusion emitters are off
+    # (jaxsafe.xla_flags.fusion_emitters_off): with them on (no
+    # add_cpu_fusion_flag before jax started, or jaxlib 0.11, which has no
+    # such flag) the unrolled range on one 7-joint state did not return within
+    # 60 s of running (session 37); rolled, it ran in 0.85 ms.
+    unroll: bool | int | None = None
 
     # Where each side's solve runs: "xla" (the elementwise program above, fused by
     # XLA), "pallas" (the same program as Pallas kernels over blocks of joints,
@@ -240,9 +251,10 @@ def check_solver(solver) -> Solver:
 
     if not (is_int(solver.iterations) and solver.iterations >= 0):
         raise ValueError(f"solver.iterations must be an int >= 0, got {solver.iterations!r}")
-    if not (isinstance(solver.unroll, (bool, np.bool_))
+    if not (solver.unroll is None or isinstance(solver.unroll, (bool, np.bool_))
             or (is_int(solver.unroll) and solver.unroll >= 1)):
-        raise ValueError(f"solver.unroll must be a bool or an int >= 1, got {solver.unroll!r}")
+        raise ValueError(
+            f"solver.unroll must be a bool, an int >= 1 or None, got {solver.unroll!r}")
     if solver.kernel not in KERNELS:
         raise ValueError(f"solver.kernel must be one of {KERNELS}, got {solver.kernel!r}")
     if not isinstance(solver.compact, (bool, np.bool_)):
@@ -251,7 +263,7 @@ def check_solver(solver) -> Solver:
         raise ValueError(f"solver.chunk must be an int >= 1, got {solver.chunk!r}")
     if not (solver.closed_form is None or isinstance(solver.closed_form, (bool, np.bool_))):
         raise ValueError(f"solver.closed_form must be a bool or None, got {solver.closed_form!r}")
-    unroll = solver.unroll
+    unroll = fusion_emitters_off() if solver.unroll is None else solver.unroll
     if is_int(unroll):  # k iterations per trip; 1 per trip is the rolled loop
         unroll = int(unroll) if unroll > 1 else False
     else:

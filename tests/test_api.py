@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import jaxsafe as js
+from jaxsafe import search, xla_flags
 
 DT = 0.05
 LIM = js.JointLimits.iiwa7(DT)
@@ -135,6 +136,23 @@ def test_bad_solver_settings_raise_eagerly(solver, match):
     with pytest.raises(ValueError, match=match):
         js.safe_acceleration_range(LIM, DT, np.zeros(7), np.zeros(7), np.zeros(7),
                                    solver=solver)
+
+
+@pytest.mark.parametrize("flags", ["", xla_flags.FLAG, "--xla_cpu_use_fusion_emitters=true"])
+def test_default_loop_is_unrolled_only_where_the_fusion_emitters_are_off(monkeypatch, flags):
+    """Solver(unroll=None), the default, resolves when validated: unrolled
+    only where XLA:CPU's fusion emitters are off, since with them on the
+    unrolled program does not finish (jaxsafe.xla_flags.fusion_emitters_off);
+    a given ``unroll`` is kept."""
+    monkeypatch.setenv("XLA_FLAGS", flags)
+    lo, hi = xla_flags.FLAG_VERSIONS
+    version = xla_flags._jaxlib_version()
+    off = flags == xla_flags.FLAG and version is not None and lo <= version < hi
+    assert js.Solver().unroll is None
+    assert search.check_solver(js.Solver()).unroll is off
+    assert search.solver_of(None, None).unroll is off
+    assert search.check_solver(js.Solver(unroll=True)).unroll is True
+    assert search.check_solver(js.Solver(unroll=False)).unroll is False
 
 
 def test_solver_settings_are_a_new_program_never_a_stale_trace():
