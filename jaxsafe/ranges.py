@@ -27,6 +27,7 @@ from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
 from jaxsafe.search import (
     DEFAULT_SOLVER,
     Solver,
+    check_solver,
     compacted,
     flattening_rule,
     solver_of,
@@ -316,6 +317,8 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
     dtype; every operand broadcasts to one shape; ``solver`` a validated
     :class:`Solver`.
     """
+    if solver.unroll is None:  # the default loop, resolved (internal callers' DEFAULT_SOLVER)
+        solver = check_solver(solver)
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
     upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
 
