@@ -588,7 +588,8 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     return xl;
 }
 
-/* ranges._recovery_choice: 1 for lo, 2 for hi, 0 for a tie. */
+/* ranges._recovery_choice: 1 for lo, 2 for hi, 0 for a tie; plus 2 where the
+ * chosen end is accepted by both sides at the lowest level, tol / 2. */
 static int js_recovery_choice(const jaxsafe_prepared *p, double pos, double vel, double acc,
                               double lo, double hi) {
     double dt = p->dt, parts[3];
@@ -596,7 +597,8 @@ static int js_recovery_choice(const jaxsafe_prepared *p, double pos, double vel,
                          js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -lo, parts));
     double s_hi = js_max(js_residual_parts(&p->upper, dt, pos, vel, acc, hi, parts),
                          js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -hi, parts));
-    return s_lo < s_hi ? 1 : (s_hi < s_lo ? 2 : 0);
+    int choice = s_lo < s_hi ? 1 : (s_hi < s_lo ? 2 : 0);
+    return choice + ((choice > 0 && js_min(s_lo, s_hi) <= 0.5 * JS_FEASIBILITY_TOL) ? 2 : 0);
 }
 
 /* ranges.safe_acceleration_range_with_status, one joint. */
@@ -618,6 +620,10 @@ int jaxsafe_range_prepared(const jaxsafe_prepared *p, double pos, double vel, do
         if (bad_hi && bad_lo) recovery = vel > 0 ? h : l;
         if (empty) recovery = 0.5 * (l + h);
         int choice = js_recovery_choice(p, pos, vel, acc, l, h);
+        if (choice >= 3) { /* accepted by both sides: a safe point, not empty */
+            choice -= 2;
+            empty = 0;
+        }
         if (choice == 1) recovery = l;
         if (choice == 2) recovery = h;
         l = recovery;

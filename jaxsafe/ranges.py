@@ -33,6 +33,7 @@ from jaxsafe.search import (
     solver_of,
     upper_end,
 )
+from jaxsafe.tolerances import FEASIBILITY_TOL
 
 __all__ = [
     "Solver",
@@ -56,7 +57,8 @@ class Status:
     other side's own end breaks this side's (then to that end; see
     :func:`_recovery_choice`). ``EMPTY``: each side alone is recoverable but
     not both; the range collapses to whichever side's end breaks the other
-    side less. ``NONFINITE``: an input was NaN or
+    side less; where that end is accepted by both sides, the range is that
+    point and the status OK (session 37). ``NONFINITE``: an input was NaN or
     infinite; the range collapses to the current acceleration clipped into
     the acceleration limits (0 if that is not finite either).
     """
@@ -249,7 +251,9 @@ def _vmappable_ends(solver: Solver):
 
 def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
     """Which end a collapsed range takes: 1.0 for ``lo``, 2.0 for ``hi``,
-    0.0 for a tie (then the rule of :class:`Status` without this choice).
+    0.0 for a tie (then the rule of :class:`Status` without this choice);
+    3.0 / 4.0 where that end is also accepted by both sides at the lowest
+    level, ``FEASIBILITY_TOL / 2`` (so at every level).
 
     ``lo`` and ``hi`` are the two sides' ends (a flagged side's end is its
     strongest correction). Each is scored by the larger of the two sides'
@@ -269,7 +273,13 @@ def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
                            residual(lower, dt, -pos, -vel, -acc, -x))
 
     s_lo, s_hi = score(lo), score(hi)
-    return jnp.where(s_lo < s_hi, 1.0, jnp.where(s_hi < s_lo, 2.0, 0.0)).astype(lo.dtype)
+    choice = jnp.where(s_lo < s_hi, 1.0, jnp.where(s_hi < s_lo, 2.0, 0.0))
+    # Plus 2 where the chosen end is accepted by both sides at the lowest
+    # level, tol / 2 (then at every level; search._solve_elementwise): a
+    # point of the safe range, so an EMPTY range that collapses to it is not
+    # empty (its status is OK).
+    accepted = jnp.minimum(s_lo, s_hi) <= 0.5 * FEASIBILITY_TOL[np.dtype(lo.dtype)]
+    return (choice + jnp.where(accepted & (choice > 0), 2.0, 0.0)).astype(lo.dtype)
 
 
 @functools.cache  # one per chunk: a custom_vmap made once is traced once
@@ -339,6 +349,13 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
     # Which end; the choice carries no derivative, the end it picks does.
     choice = _vmappable_choice(solver.chunk)(collapse, upper, lower, dt, pos_s, vel_s, acc_s,
                                              lo, hi)
+    # A choice accepted by both sides (3.0 / 4.0) is a safe point: an EMPTY
+    # range collapsed to it is OK. Session 37: the float32 GPU campaign's
+    # last EMPTY step, a range 37 ulps wide, where one side's closed-form
+    # point (half its bracket below the root) fell below the other's end.
+    both_accept = choice >= 3.0
+    choice = jnp.where(both_accept, choice - 2.0, choice)
+    empty = empty & ~both_accept
     recovery = jnp.where(choice == 1.0, lo, jnp.where(choice == 2.0, hi, recovery))
     lo = jnp.where(collapse, recovery, lo)
     hi = jnp.where(collapse, recovery, hi)

@@ -374,3 +374,44 @@ def test_float32_states_the_campaign_flagged_empty_have_a_range(unroll):
         limits, dt, pos, vel, acc, unroll=unroll))
     assert (status == js.Status.OK).all(), (status, lo, hi)
     assert (lo <= hi).all()
+
+
+# Session 37: the float32 GPU campaign's last EMPTY step (replay 0:25465, joint
+# 1, step 373, benchmarks/results/safety_campaign_float32_gpu_s36_fixed.json):
+# limits (pos, vel, acc, jerk min / max), dt, state, and the two ends the H200's
+# compacted kernels returned: the upper side's closed-form point (hi) below the
+# lower side's root (lo). On the CPU the range is [19.7846012, 19.7846718].
+GPU_EMPTY_LIMITS = (-1.6916471719741821, 2.378994941711426, -1.5976340770721436,
+                    1.8345072269439697, -29.89531135559082, 21.48567771911621,
+                    -98.43606567382812, 140.2552947998047)
+GPU_EMPTY_DT = 0.20099391
+GPU_EMPTY_STATE = (-0.03591778874397278, -1.3922024965286255, -7.462191104888916)
+GPU_EMPTY_ENDS = (19.7846012, 19.7845955)  # (lo, hi): lo > hi
+
+
+@pytest.mark.parametrize("ends,accepted", [(GPU_EMPTY_ENDS, True), ((19.80, 19.70), False)])
+def test_a_collapsed_range_whose_end_both_sides_accept_is_marked_so(ends, accepted):
+    """ranges._recovery_choice adds 2 where the chosen end is accepted by
+    both sides at the lowest level (tol / 2); then an EMPTY range is not reported
+    (its collapse point is safe). Ends outside both sides' accepted sets
+    (above the upper end, below the lower end) are not marked."""
+    from jaxsafe import certificates, ranges
+
+    fields = ("pos_min", "pos_max", "vel_min", "vel_max", "acc_min", "acc_max", "jerk_min",
+              "jerk_max")
+    limits = js.JointLimits(**{k: np.float32(v) for k, v in zip(fields, GPU_EMPTY_LIMITS)})
+    dt = jnp.float32(GPU_EMPTY_DT)
+    pos, vel, acc = (jnp.float32(v) for v in GPU_EMPTY_STATE)
+    lo, hi = (jnp.float32(v) for v in ends)
+    upper, lower = certificates.sides(limits, dt, jnp.float32)
+    choice = float(ranges._recovery_choice(upper, lower, dt, pos, vel, acc, lo, hi))
+    if accepted:
+        assert choice == 3.0  # lo, accepted by both
+    else:
+        assert choice in (0.0, 1.0, 2.0)
+    # the CPU's own range there is not empty, and contains the marked end
+    r_lo, r_hi, status = (float(x) for x in js.safe_acceleration_range_with_status(
+        limits, dt, pos, vel, acc))
+    assert status == js.Status.OK and r_lo <= r_hi
+    if accepted:
+        assert r_lo <= float(lo) <= r_hi
