@@ -13,6 +13,7 @@ from helpers import FREQUENCIES, actions, joint_limits, random_limits, reference
 from oracle import exact_range
 
 import jaxsafe as js
+from jaxsafe import certificates, ranges
 
 STEPS = 400
 BATCH = 24
@@ -329,6 +330,9 @@ def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on():
 # secant's step fell below an ulp of the setpoint (fixed:
 # tolerances.RESIDUAL_RESOLUTION), after a closed-form root near 0 was
 # rejected by its own rounding (fixed: tolerances.CLOSED_FORM_ULPS).
+# JointLimits' fields in the order of the data rows below.
+LIMIT_FIELDS = ("pos_min", "pos_max", "vel_min", "vel_max", "acc_min", "acc_max", "jerk_min",
+                "jerk_max")
 EMPTY_IN_FLOAT32 = [
     ('0:29264', 6, 0.12133967,
      (-1.7307557, 2.7263522, -0.7440961, 1.0684581,
@@ -363,10 +367,8 @@ EMPTY_IN_FLOAT32 = [
 
 @pytest.mark.parametrize("unroll", [True, False])
 def test_float32_states_the_campaign_flagged_empty_have_a_range(unroll):
-    fields = ("pos_min", "pos_max", "vel_min", "vel_max", "acc_min", "acc_max", "jerk_min",
-              "jerk_max")
     limits = js.JointLimits(**{name: np.array([row[3][k] for row in EMPTY_IN_FLOAT32],
-                                              np.float32) for k, name in enumerate(fields)})
+                                              np.float32) for k, name in enumerate(LIMIT_FIELDS)})
     dt = np.array([row[2] for row in EMPTY_IN_FLOAT32], np.float32)
     pos, vel, acc = (np.array([row[4][k] for row in EMPTY_IN_FLOAT32], np.float32)
                      for k in range(3))
@@ -395,11 +397,7 @@ def test_a_collapsed_range_whose_end_both_sides_accept_is_marked_so(ends, accept
     both sides at the lowest level (tol / 2); then an EMPTY range is not reported
     (its collapse point is safe). Ends outside both sides' accepted sets
     (above the upper end, below the lower end) are not marked."""
-    from jaxsafe import certificates, ranges
-
-    fields = ("pos_min", "pos_max", "vel_min", "vel_max", "acc_min", "acc_max", "jerk_min",
-              "jerk_max")
-    limits = js.JointLimits(**{k: np.float32(v) for k, v in zip(fields, GPU_EMPTY_LIMITS)})
+    limits = js.JointLimits(**{k: np.float32(v) for k, v in zip(LIMIT_FIELDS, GPU_EMPTY_LIMITS)})
     dt = jnp.float32(GPU_EMPTY_DT)
     pos, vel, acc = (jnp.float32(v) for v in GPU_EMPTY_STATE)
     lo, hi = (jnp.float32(v) for v in ends)
