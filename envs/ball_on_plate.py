@@ -163,7 +163,7 @@ def default_config() -> dict[str, Any]:
         "backend": "mjx",
         "soft_threshold": 0.5,
         "physics_dt": 1.0 / 240.0,
-        "solver_unroll": True,
+        "solver_unroll": None,
         "solver_compact": True,
         "reference_amplitude": REFERENCE_AMPLITUDE,
         "reference_freq": (0.1, 0.4),
@@ -290,8 +290,9 @@ class BallOnPlate(Env):
         return self._backend
 
     @property
-    def solver_unroll(self) -> bool:
-        """Config field ``solver_unroll`` (the safe range's loop unrolled)."""
+    def solver_unroll(self) -> bool | None:
+        """Config field ``solver_unroll`` (the safe range's loop unrolled;
+        ``None``: :class:`jaxsafe.Solver`'s default, resolved when it runs)."""
         return self.solver.unroll
 
     def reset(self, rng: jax.Array) -> State:

@@ -6,8 +6,8 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["merge", "check_bool", "check_choice", "check_positive", "check_fraction",
-           "whole_ratio"]
+__all__ = ["merge", "check_bool", "check_optional_bool", "check_choice", "check_positive",
+           "check_fraction", "whole_ratio"]
 
 # Two times whose ratio must be a whole number (steps per episode, physics
 # substeps per decision step) may differ from one by this relative amount:
@@ -40,6 +40,15 @@ def check_bool(cfg: Mapping[str, Any], field: str) -> bool:
     value = cfg[field]
     if not isinstance(value, bool):
         raise ValueError(f"{field} must be true or false, got {value!r}")
+    return value
+
+
+def check_optional_bool(cfg: Mapping[str, Any], field: str) -> bool | None:
+    """``cfg[field]`` if it is a bool or ``None`` (JSON ``null``: "let the
+    library choose")."""
+    value = cfg[field]
+    if value is not None and not isinstance(value, bool):
+        raise ValueError(f"{field} must be true, false or null, got {value!r}")
     return value
 
 

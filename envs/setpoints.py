@@ -102,8 +102,9 @@ def normalized(x, lo, hi):
 
 def solver_of(cfg) -> js.Solver:
     """The safe range's solver settings from an environment config: fields
-    ``solver_unroll`` and ``solver_compact`` (bools, validated naming the field)."""
-    return js.Solver(unroll=cfgmod.check_bool(cfg, "solver_unroll"),
+    ``solver_unroll`` (a bool, or ``None`` for :class:`jaxsafe.Solver`'s own
+    default) and ``solver_compact`` (a bool), validated naming the field."""
+    return js.Solver(unroll=cfgmod.check_optional_bool(cfg, "solver_unroll"),
                      compact=cfgmod.check_bool(cfg, "solver_compact"))
 
 

@@ -71,7 +71,11 @@ def default_config() -> dict[str, Any]:
     reference does). ``physics_dt``: simulation step (s) of the mjx backend,
     at most 1/240 s, ``1 / freq`` a whole multiple of it. ``solver_unroll``:
     the safe range's root finder unrolled (:func:`envs.setpoints.action_range`;
-    the GPU's Pallas kernel ignores it). True, the default, steps faster on
+    the GPU's Pallas kernel ignores it). ``None``, the default, is
+    :class:`jaxsafe.Solver`'s own: unrolled where XLA:CPU's fusion emitters
+    are off (:func:`jaxsafe.xla_flags.fusion_emitters_off`, as train and the
+    tests set them), rolled elsewhere, where the unrolled program does not
+    finish (jaxlib 0.11's CPU; session 38). Unrolled steps faster on
     CPU: the smoke preset ran about 3 400 steps/s rolled, alone on the 2-core
     CPU, and about 5 500 unrolled while sharing it with a test run (session
     22). False compiles faster inside brax's scans (142 against 283 s to the
@@ -90,7 +94,7 @@ def default_config() -> dict[str, Any]:
         "soft_threshold": 0.5,
         "init_pos_fraction": 0.0,
         "physics_dt": 1.0 / 240.0,
-        "solver_unroll": True,
+        "solver_unroll": None,
         "solver_compact": True,
     }
 
@@ -171,8 +175,9 @@ class VelocityMax(Env):
         return self._backend
 
     @property
-    def solver_unroll(self) -> bool:
-        """Config field ``solver_unroll`` (the safe range's loop unrolled)."""
+    def solver_unroll(self) -> bool | None:
+        """Config field ``solver_unroll`` (the safe range's loop unrolled;
+        ``None``: :class:`jaxsafe.Solver`'s default, resolved when it runs)."""
         return self.solver.unroll
 
     def reset(self, rng: jax.Array) -> State:

@@ -78,10 +78,12 @@ def test_registry_and_config_errors():
     for overrides, field in bad:
         with pytest.raises(ValueError, match=field):
             envs.make("velocity_max", **overrides)
-    # The default solver is the unrolled one (faster steps for real runs);
+    # The default loop is the library's (unrolled where the CPU fusion flag is
+    # in effect, as here; rolled where the unrolled program would not finish);
     # building an environment compiles nothing.
-    assert envs.make("velocity_max").solver_unroll is True
-    assert envs.make("velocity_max").solver == js.Solver(unroll=True, compact=True)
+    assert envs.make("velocity_max").solver_unroll is None
+    assert envs.make("velocity_max").solver == js.Solver(unroll=None, compact=True)
+    assert envs.make("velocity_max", solver_unroll=None).solver.unroll is None
     assert envs.make("velocity_max", solver_compact=False).solver.compact is False
     env = _env(freq=240.0)
     assert env.episode_length == 1200 and env.action_size == 7
