@@ -246,3 +246,55 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     assert np.asarray(bad_hi).any() and np.asarray(bad_lo).any()  # flagged states too
     for got, want in zip(one, (hi, neg_lo, bad_hi, bad_lo)):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+# The joint-major layout and the flat one compile the same elementwise
+# program; their ends differ only by rounding, through the root finder: at
+# 14 iterations every float64 end lies within 3e-12 rad/s^2 of its root
+# (search.Solver.iterations' comment), so two ends of one root within twice
+# that, with room for the residual's own rounding.
+LAYOUT_ATOL = 1e-11  # rad/s^2
+
+
+def test_joint_major_layout_gives_the_flat_layouts_range(monkeypatch):
+    """ranges._joint_major_operands (per-joint limits, a batch of states)
+    against the flat layout (ranges.JOINT_MAJOR off) on compacted calls
+    (2 x 640 x 7 states of 4 Hz rollouts, some of them perturbed past what
+    is recoverable): the same range up to LAYOUT_ATOL and the same status,
+    unbatched with two batch axes and vmapped over the first (the vmap
+    rule flattens operands of shapes (rows, 1) and (rows, cols)). Limits
+    per state, or a single state, keep the flat layout. The rolled loop
+    (one solve over both sides, ranges._paired, on the layout's rows): the
+    unrolled one compiled for minutes here, and the compacted tests and the
+    rollouts of test_safety run this layout unrolled and rolled."""
+    from helpers import iiwa_rollout_states
+
+    from jaxsafe import ranges
+
+    dt = 0.25
+    limits = js.JointLimits.iiwa7(dt)
+    pos, vel, acc = (np.array(x) for x in iiwa_rollout_states(dt, 64, 20, seed=3))
+    vel[::97] *= 1.5  # some states past what is recoverable: flagged sides
+    state = tuple(x.reshape(2, 640, 7) for x in (pos, vel, acc))
+    solver = js.Solver(unroll=False)
+
+    def ranges_of(joint_major: bool):
+        monkeypatch.setattr(ranges, "JOINT_MAJOR", joint_major)
+        jax.clear_caches()
+        fn = lambda p, v, a: js.safe_acceleration_range_with_status(  # noqa: E731
+            limits, dt, p, v, a, solver=solver)
+        return [[np.asarray(x) for x in f(*state)] for f in (jax.jit(fn), jax.jit(jax.vmap(fn)))]
+
+    flat, joint_major = ranges_of(False), ranges_of(True)
+    for (lo_f, hi_f, st_f), (lo_j, hi_j, st_j) in zip(flat, joint_major):
+        assert (st_f != 0).any() and (st_f == 0).mean() > 0.9
+        np.testing.assert_array_equal(st_j, st_f)
+        np.testing.assert_allclose(lo_j, lo_f, rtol=0, atol=LAYOUT_ATOL)
+        np.testing.assert_allclose(hi_j, hi_f, rtol=0, atol=LAYOUT_ATOL)
+    upper, lower = ranges.sides(limits, jnp.float64(dt), jnp.float64)
+    xla = js.Solver(kernel="xla")
+    assert ranges._use_joint_major((2, 640, 7), upper, lower, xla)
+    assert not ranges._use_joint_major((7,), upper, lower, xla)
+    assert not ranges._use_joint_major((2, 640, 7), upper, lower, js.Solver(kernel="pallas"))
+    per_state = upper._replace(p_lim=jnp.broadcast_to(upper.p_lim, (2, 640, 7)))
+    assert not ranges._use_joint_major((2, 640, 7), per_state, lower, xla)
