@@ -75,7 +75,8 @@ def default_config() -> dict[str, Any]:
     :class:`jaxsafe.Solver`'s own: unrolled where XLA:CPU's fusion emitters
     are off (:func:`jaxsafe.xla_flags.fusion_emitters_off`, as train and the
     tests set them), rolled elsewhere, where the unrolled program does not
-    finish (jaxlib 0.11's CPU; session 38). Unrolled steps faster on
+    finish (without the flag one step did not return within 180 s, jaxlib
+    0.10.2, session 38; jaxlib 0.11's CPU has no such flag). Unrolled steps faster on
     CPU: the smoke preset ran about 3 400 steps/s rolled, alone on the 2-core
     CPU, and about 5 500 unrolled while sharing it with a test run (session
     22). False compiles faster inside brax's scans (142 against 283 s to the
