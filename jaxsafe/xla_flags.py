@@ -22,6 +22,7 @@ on it, so jaxlib 0.11 gets neither until it is checked there.
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import os
 
@@ -33,7 +34,12 @@ VECTOR_FLAG = "--xla_cpu_prefer_vector_width=512"
 FLAG_VERSIONS = ((0, 7), (0, 11))  # from 0.7 inclusive to 0.11 exclusive
 
 
+@functools.cache  # the installed jaxlib does not change within a process
 def _jaxlib_version() -> tuple[int, int] | None:
+    """(major, minor) of the installed jaxlib, or None. Cached: every
+    public range call validates its solver (search.check_solver, through
+    :func:`fusion_emitters_off`), and the metadata lookup took about 305 us
+    per call on the 2-core AMD EPYC (session 38)."""
     try:
         parts = importlib.metadata.version("jaxlib").split(".")
         return int(parts[0]), int(parts[1])
