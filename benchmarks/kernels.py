@@ -43,8 +43,11 @@ def _variant(name: str):
     """The solver settings of a variant (a :class:`jaxsafe.Solver`), yielded.
 
     ``default`` (the defaults), ``xla`` (fused by XLA), ``loop`` (xla, the
-    bracketing loop not unrolled), ``unflat`` (xla, operands at their broadcast
-    shape: ``ranges._flat_operands`` replaced, and restored), ``pallas``
+    bracketing loop not unrolled), ``flat`` (xla, every operand broadcast to
+    the state's shape and flattened, ``ranges.JOINT_MAJOR`` off and restored:
+    the layout before session 38), ``unflat`` (xla, operands at their broadcast
+    shape: ``ranges._flat_operands`` replaced, ``JOINT_MAJOR`` off, both
+    restored), ``pallas``
     (Pallas kernels, compacted where large: a first pass, then the whole
     solve on a buffer of the undecided elements), ``pallas_plain`` (one
     Pallas kernel over all elements, ``Solver(compact=False)``), either
@@ -58,16 +61,18 @@ def _variant(name: str):
     # function is traced, and jit caches its traces
     # (ranges._range_with_status is jitted), so a variant that changes them
     # clears the caches around it.
-    saved = (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS,
+    saved = (ranges._flat_operands, ranges.JOINT_MAJOR, blockwise.BLOCK, blockwise.NUM_WARPS,
              search.COMPACT_FRACTIONS_KERNEL)
     solver = js.Solver()
     try:
-        if name in ("xla", "loop", "unflat"):
+        if name in ("xla", "loop", "flat", "unflat"):
             solver = solver._replace(kernel="xla")
+        if name in ("flat", "unflat"):
+            jax.clear_caches()
+            ranges.JOINT_MAJOR = False
         if name == "loop":
             solver = solver._replace(unroll=False)
         elif name == "unflat":
-            jax.clear_caches()
             ranges._flat_operands = lambda shape, *ops: jax.lax.optimization_barrier(
                 jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape), ops))
         elif name.startswith("pallas"):
@@ -88,13 +93,13 @@ def _variant(name: str):
                 blockwise.BLOCK, blockwise.NUM_WARPS = int(block), int(warps)
             if fractions:
                 search.COMPACT_FRACTIONS_KERNEL = tuple(1 / int(k) for k in fractions.split("."))
-        elif name not in ("default", "xla"):
+        elif name not in ("default", "xla", "flat"):
             raise ValueError(f"unknown variant {name!r}")
         yield solver
     finally:
-        if (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS,
+        if (ranges._flat_operands, ranges.JOINT_MAJOR, blockwise.BLOCK, blockwise.NUM_WARPS,
                 search.COMPACT_FRACTIONS_KERNEL) != saved:
-            (ranges._flat_operands, blockwise.BLOCK, blockwise.NUM_WARPS,
+            (ranges._flat_operands, ranges.JOINT_MAJOR, blockwise.BLOCK, blockwise.NUM_WARPS,
              search.COMPACT_FRACTIONS_KERNEL) = saved
             jax.clear_caches()
 

@@ -25,8 +25,10 @@ from jaxsafe.certificates import Side, residual, sides
 from jaxsafe.kinematics import step
 from jaxsafe.limits import JointLimits, _check_dt, _is_concrete
 from jaxsafe.search import (
+    COMPACT_MIN_ELEMENTS,
     DEFAULT_SOLVER,
     Solver,
+    _has_cuda,
     check_solver,
     compacted,
     flattening_rule,
@@ -88,6 +90,95 @@ def _flat_operands(shape, *operands):
     """
     flat = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, shape).reshape(-1), operands)
     return jax.lax.optimization_barrier(flat)
+
+
+# The joint-major layout (:func:`_joint_major_operands`): each joint's batch
+# split into this many rows where the batch size allows (else 2, else 1), so
+# that XLA:CPU's parallel partitions of the outer dimension balance across
+# cores (7 rows over 2 cores split 4:3). The first pass on 4096 x 7 reachable
+# 4 Hz float32 states, side fields one per row (scratch timing, 2-core AMD
+# EPYC, session 38): 0.485 ms on 7 rows of 4096, 0.425 on 14 of 2048 and 28
+# of 1024, 0.433 on 56 of 512; on the flat layout's materialized operands
+# 0.61 ms, and materializing them took 0.68 ms more.
+JOINT_MAJOR_SPLITS = (4, 2, 1)
+# Whether :func:`_range_from_sides` may take the joint-major layout (a switch
+# for benchmarks/kernels.py's peers; traced values, so clear jax's caches
+# when changing it).
+JOINT_MAJOR = True
+
+
+def _batch_constant(leaf, shape) -> bool:
+    """Whether ``leaf``, broadcast to ``shape``, is the same for every batch
+    index (it varies at most along the last axis, the joints)."""
+    dims = (1,) * (len(shape) - np.ndim(leaf)) + tuple(np.shape(leaf))
+    return all(d == 1 for d in dims[:-1])
+
+
+def _joint_major_operands(shape, upper: Side, lower: Side, dt, pos, vel, acc):
+    """The operands in the joint-major layout, behind a barrier, and the map
+    back: ``(operands, undo)``.
+
+    The state (``shape = (*batch, joints)``) becomes ``(rows, cols)``, row
+    ``h * joints + j`` holding joint ``j`` of the ``h``-th of ``k`` parts of
+    the batch (``k`` from :data:`JOINT_MAJOR_SPLITS`); each side field,
+    constant over the batch, becomes one value per row, ``(rows, 1)``, as
+    does ``dt`` where it is constant over the batch (else it is laid out as
+    the state). XLA:CPU then runs the elementwise solve as a loop nest whose
+    inner loop, over a row's columns, is vectorized with the side fields
+    loaded once per row, instead of streaming every side field broadcast to
+    every element (:func:`_flat_operands`). Nothing changes in the algorithm;
+    the values are the flat layout's up to the rounding of the compiled code
+    (1 of the 28 672 first-pass ends of the states above differed, by one
+    ulp). ``undo(*ys)`` maps outputs in the layout back to ``shape``, stacked
+    behind a barrier first: transposed one by one, each transpose was fused
+    into the elementwise program that makes its output, which then ran once
+    per output (the range on 4096 x 7 reachable 4 Hz float32 states 4.71
+    against 4.07 ms; scratch timing, 2-core AMD EPYC, session 38).
+    """
+    *batch, joints = shape
+    count = int(np.prod(batch))
+    k = next(k for k in JOINT_MAJOR_SPLITS if count % k == 0)
+    rows, cols = k * joints, count // k
+
+    def per_row(v):  # constant over the batch: one value per row
+        v = jnp.broadcast_to(jnp.reshape(v, np.shape(v)[-1:]), (joints,))
+        return jnp.tile(v, k).reshape(rows, 1)
+
+    def laid_out(v):
+        v = jnp.broadcast_to(v, shape).reshape(k, cols, joints)
+        return v.transpose(0, 2, 1).reshape(rows, cols)
+
+    def back(y):
+        return y.reshape(k, joints, cols).transpose(0, 2, 1).reshape(shape)
+
+    def undo(*ys):
+        stacked = jax.lax.optimization_barrier(jnp.stack([y.astype(ys[0].dtype) for y in ys]))
+        return tuple(back(z).astype(y.dtype) for z, y in zip(stacked, ys))
+
+    dt = per_row(dt) if _batch_constant(dt, shape) else laid_out(dt)
+    upper, lower = jax.tree_util.tree_map(per_row, (upper, lower))
+    operands = (upper, lower, dt, laid_out(pos), laid_out(vel), laid_out(acc))
+    return jax.lax.optimization_barrier(operands), undo
+
+
+def _use_joint_major(shape, upper: Side, lower: Side, solver: Solver) -> bool:
+    """Whether :func:`_range_from_sides` lays its operands out joint-major:
+    a batch of states, side fields constant over it (limits per joint,
+    ``dt`` not per state), XLA's program (the Pallas kernels take 1-D
+    operands of one length), and a compacted solve: at least
+    ``COMPACT_MIN_ELEMENTS`` elements with ``solver.compact``.
+
+    Only the compacted solve: there each pass is one loop kernel
+    (``search._one_kernel``). XLA's compile of the plain unrolled program on
+    the layout's two operand shapes, ``(rows, cols)`` and ``(rows, 1)``,
+    grew a process from 0.6 to 10.3 GB in 3.5 minutes on a small batch of
+    ``tests/test_api.py`` without finishing (2-core AMD EPYC, jaxlib 0.10.2,
+    session 38); the plain program is the flat layout's, as before.
+    """
+    on_xla = solver.kernel == "xla" or (solver.kernel == "auto" and not _has_cuda())
+    return (JOINT_MAJOR and on_xla and solver.compact and len(shape) >= 2
+            and int(np.prod(shape)) >= COMPACT_MIN_ELEMENTS
+            and all(_batch_constant(v, shape) for v in jax.tree_util.tree_leaves((upper, lower))))
 
 
 def _check_inputs(limits: JointLimits, dt, **state) -> tuple[int, ...]:
@@ -330,7 +421,12 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
     if solver.unroll is None:  # the default loop, resolved (internal callers' DEFAULT_SOLVER)
         solver = check_solver(solver)
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
-    upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
+    if _use_joint_major(shape, upper, lower, solver):
+        (upper, lower, dt, pos, vel, acc), undo = _joint_major_operands(
+            shape, upper, lower, dt, pos, vel, acc)
+    else:
+        upper, lower, pos, vel, acc, dt = _flat_operands(shape, upper, lower, pos, vel, acc, dt)
+        undo = lambda *ys: tuple(y.reshape(shape) for y in ys)  # noqa: E731
 
     finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc) & jnp.isfinite(dt)
     pos_s, vel_s, acc_s = (jnp.where(finite, v, 0.0) for v in (pos, vel, acc))
@@ -367,7 +463,7 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
               + bad_lo.astype(jnp.int32) * Status.LOWER_UNRECOVERABLE
               + empty.astype(jnp.int32) * Status.EMPTY)
     status = jnp.where(finite, status, Status.NONFINITE)
-    return lo.reshape(shape), hi.reshape(shape), status.reshape(shape)
+    return undo(lo, hi, status)  # status as lo's dtype on the way: small integers, exact
 
 
 def safe_acceleration_range(limits: JointLimits, dt, pos, vel, acc, *,

@@ -296,19 +296,22 @@ def solve(side: Side, dt, pos, vel, acc, solver: Solver):
     root (or a cap) at the search target, 1 the top, 2 the bottom (flagged),
     3 / 4 the certificate tail / the bottom, accepted but above the target.
 
-    Operands are 1-D arrays of one length (see :func:`jaxsafe.ranges._flat_operands`);
-    ``solver`` says how and where the solve runs (:class:`Solver`).
+    Operands broadcast to one shape: 1-D of one length
+    (:func:`jaxsafe.ranges._flat_operands`) or, for XLA's program, the
+    joint-major layout's ``(rows, cols)`` and ``(rows, 1)``
+    (:func:`jaxsafe.ranges._joint_major_operands`); ``solver`` says how and
+    where the solve runs (:class:`Solver`).
     """
     kernel = solver.kernel
 
     def xla(*operands):
         if solver.compact:
-            large = pos.shape[0] >= COMPACT_MIN_ELEMENTS
+            large = pos.size >= COMPACT_MIN_ELEMENTS
             return _vmappable_solver(solver, large)(*operands)
         return _solve_elementwise(*operands, solver=solver)
 
     def kernels(kernel_solver: Solver, *operands):
-        if kernel_solver.compact and pos.shape[0] >= COMPACT_MIN_ELEMENTS:
+        if kernel_solver.compact and pos.size >= COMPACT_MIN_ELEMENTS:
             return _vmappable_solver(kernel_solver, True)(*operands)
         return _solve_blockwise(kernel_solver, *operands)
 
@@ -456,24 +459,39 @@ def _one_kernel(x):
     return jax.lax.optimization_barrier(jnp.stack([x, x]))[0]
 
 
+def _copy_shape(in_batched, args) -> tuple[int, ...]:
+    """The shape one copy's leaves of ``args`` broadcast to (a batched leaf's
+    leading axis is its copies)."""
+    shapes = [np.shape(v)[1:] if b else np.shape(v)
+              for v, b in zip(jax.tree_util.tree_leaves(args),
+                              jax.tree_util.tree_leaves(tuple(in_batched)))]
+    return tuple(np.broadcast_shapes(*shapes))
+
+
 def flattened_batch(axis_size: int, in_batched, args):
     """A ``custom_vmap`` rule's operands as one flat batch: each leaf of
-    ``args`` broadcast to ``axis_size`` copies where unbatched, then reshaped
-    to 1-D (for elementwise functions whose vmap runs over all elements)."""
+    ``args`` broadcast to ``axis_size`` copies of the shape one copy's leaves
+    broadcast to, then reshaped to 1-D (for elementwise functions whose vmap
+    runs over all elements)."""
+    shape = _copy_shape(in_batched, args)
+
     def flat(v, batched):
-        return (v if batched else jnp.broadcast_to(v, (axis_size, *v.shape))).reshape(-1)
+        if batched:  # its copy axis first, the copy's own axes aligned to the right
+            v = v.reshape(v.shape[:1] + (1,) * (len(shape) + 1 - v.ndim) + v.shape[1:])
+        return jnp.broadcast_to(v, (axis_size, *shape)).reshape(-1)
 
     return jax.tree_util.tree_map(flat, args, tuple(in_batched))
 
 
 def flattening_rule(fn):
-    """A ``custom_vmap`` rule for ``fn``, elementwise over 1-D operands: the
-    batch flattened into its elements (:func:`flattened_batch`), ``fn``
-    called once on them, each output reshaped to ``(axis_size, -1)`` and
-    batched."""
+    """A ``custom_vmap`` rule for ``fn``, elementwise over operands that
+    broadcast to one shape: the batch flattened into its elements
+    (:func:`flattened_batch`), ``fn`` called once on them, each output
+    reshaped to ``(axis_size, *shape)`` and batched."""
     def rule(axis_size, in_batched, *args):
+        shape = _copy_shape(in_batched, args)
         out = fn(*flattened_batch(axis_size, in_batched, args))
-        out = jax.tree_util.tree_map(lambda o: o.reshape(axis_size, -1), out)
+        out = jax.tree_util.tree_map(lambda o: o.reshape(axis_size, *shape), out)
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return rule
@@ -496,14 +514,30 @@ def _of_ranks(rank, ranks):
     return jnp.searchsorted(rank, ranks, side="left", method="scan").astype(jnp.int32)
 
 
+def _take_flat(v, sel, shape):
+    """Elements ``sel`` (flat indices into ``shape``, those past its size
+    clipped to the last) of ``v`` broadcast to ``shape``, without
+    broadcasting ``v``: a side field of the joint-major layout, one value per
+    row, is read at its row."""
+    n = int(np.prod(shape))
+    if np.shape(v) == tuple(shape):
+        return jnp.take(v.reshape(-1), sel, mode="clip")
+    v = jnp.reshape(v, (1,) * (len(shape) - np.ndim(v)) + np.shape(v))
+    index = jnp.unravel_index(jnp.minimum(sel, n - 1), shape)
+    return v[tuple(i if d > 1 else 0 for i, d in zip(index, v.shape))]
+
+
 def compacted(mask, operands, fn, default, chunk: int):
     """``fn(*operands)`` where ``mask``, ``default`` elsewhere.
 
-    ``fn`` is elementwise over 1-D operands of one length and returns one
-    array. The masked elements are gathered to the front and ``fn`` runs on
-    chunks of ``chunk`` of them, in a loop whose trip count is the number of
-    chunks they fill; the results are gathered back.
+    ``fn`` is elementwise over operands that broadcast to ``mask``'s shape
+    and returns one array. The masked elements are gathered to the front
+    (as 1-D operands) and ``fn`` runs on chunks of ``chunk`` of them, in a
+    loop whose trip count is the number of chunks they fill; the results are
+    gathered back.
     """
+    shape = mask.shape
+    mask, default = mask.reshape(-1), default.reshape(-1)
     n = mask.shape[0]
     chunk = min(chunk, n)
     slots = -(-n // chunk) * chunk
@@ -518,12 +552,13 @@ def compacted(mask, operands, fn, default, chunk: int):
         # with "scan"). Ranks past the count give n, clipped to the last
         # element when gathered (computed, not used).
         sel = _of_ranks(rank, c * chunk + jnp.arange(chunk, dtype=jnp.int32))
-        sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
+        sub = jax.tree_util.tree_map(lambda v: _take_flat(v, sel, shape), operands)
         return jax.lax.dynamic_update_slice(out, fn(*sub), (c * chunk,))
 
     out = jax.lax.fori_loop(0, (count + chunk - 1) // chunk, body,
                             jnp.zeros(slots, default.dtype))
-    return jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
+    out = jnp.where(mask, jnp.take(out, jnp.maximum(rank, 0), mode="clip"), default)
+    return out.reshape(shape)
 
 
 # The scatter of :func:`gathered` sends unmasked elements to ``n + i``, an
@@ -538,9 +573,10 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     the first ``size`` keep ``default``).
 
     ``fn`` is elementwise over 1-D operands of one length and returns one
-    array. The masked elements are gathered into buffers of ``size``
-    elements, ``fn`` runs once on them (one kernel, on every core), and the
-    results are scattered back. Gathered back instead (each element taking
+    array; the operands broadcast to ``mask``'s shape (gathered as 1-D
+    buffers, :func:`_take_flat`). The masked elements are gathered into
+    buffers of ``size`` elements, ``fn`` runs once on them (one kernel, on
+    every core), and the results are scattered back. Gathered back instead (each element taking
     its rank's result), this took 6.5 against 1.6 ms with the solve as ``fn``
     on 28 672 float32 elements, 3 584 of them masked (2-core AMD EPYC,
     session 33).
@@ -555,6 +591,8 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     used anyway (int32 indices).
     """
     # sel[k]: the element of rank k; n (dropped when scattered) past the count.
+    shape = mask.shape
+    mask, default = mask.reshape(-1), default.reshape(-1)
     n = mask.shape[0]
     rank = _ranks(mask)
     if scatter and n < SCATTER_MAX_ELEMENTS:
@@ -566,8 +604,8 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
             index, mode="drop", unique_indices=True)
     else:
         sel = _of_ranks(rank, jnp.arange(size, dtype=jnp.int32))
-    sub = jax.tree_util.tree_map(lambda v: jnp.take(v, sel, mode="clip"), operands)
-    return default.at[sel].set(fn(*sub), mode="drop")
+    sub = jax.tree_util.tree_map(lambda v: _take_flat(v, sel, shape), operands)
+    return default.at[sel].set(fn(*sub), mode="drop").reshape(shape)
 
 
 @functools.cache  # one per (solver, compact): a custom_vmap made once is traced once
@@ -600,12 +638,19 @@ def _vmappable_solver(solver: Solver, compact: bool):
         first, rest = _passes(solver)
         first = first(*operands)
         run = jnp.isnan(first)
+        # Behind a barrier: where the side fields are one per row (the
+        # joint-major layout), XLA otherwise split the first pass into
+        # kernels around the side fields' own subexpressions once the switch
+        # below took it as an operand: 4.0 against 2.2 ms for the first pass
+        # and the gathered rest on 4096 x 7 reachable 4 Hz float32 states
+        # (scratch timing, 2-core AMD EPYC, session 38).
+        first, run = jax.lax.optimization_barrier((first, run))
 
         # The elements that search are gathered into the smallest buffer that
         # holds them (COMPACT_FRACTIONS of all, COMPACT_FRACTIONS_KERNEL for
         # the kernels); where none does, the plain program runs on all
         # elements instead.
-        n = first.shape[0]
+        n = first.size
         on_kernels = solver.kernel in PALLAS_KERNELS
         fractions = COMPACT_FRACTIONS_KERNEL if on_kernels else COMPACT_FRACTIONS
         sizes = sorted({max(1, int(np.ceil(f * n))) for f in fractions})
