@@ -7,6 +7,14 @@ iiwa (so they are reachable), in float32 and float64, and, in the same run,
 the reference library klimits (one 7-joint Python call per state, if it is
 installed) as a ratio of per-joint throughput. Prints a table and writes
 ``benchmarks/results/throughput_<machine>.json`` and ``.md``.
+
+Every configuration is compiled first; then ``--rounds`` rounds each time
+klimits and every configuration once, in turn. A row's rate is the median
+over rounds, and its ratio the median of the rounds' ratios (each against
+klimits timed in the same round), with their least and greatest: this
+2-core machine's speed drifts by up to 2x over minutes (klimits alone
+timed at 3.2e5 and 1.65e5 joint evaluations/s minutes apart, session 38),
+which one klimits timing at the start would put into every ratio.
 """
 
 from __future__ import annotations
@@ -33,6 +41,10 @@ import jaxsafe as js  # noqa: E402
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 MIN_SECONDS = 0.5  # time each configuration for at least this long
 CPU_PEER_BATCH = 65536  # largest batch timed on the host CPU beside an accelerator
+# klimits calls per round: about 0.5 s at its 1.6e5 to 3.2e5 joint evaluations/s
+# here, as long as MIN_SECONDS, so that each round's ratio compares timings
+# of the same span of the machine's drift.
+KLIMITS_CALLS = 15000
 
 
 def machine() -> dict:
@@ -70,23 +82,25 @@ def _reachable_states(freq: float, n: int, seed: int):
     return flat(tr.pos), flat(tr.vel), flat(tr.acc)
 
 
-def time_jax(freq: float, states, batch: int, dtype, device=None) -> float:
-    """Joint evaluations per second for one batch size and dtype on ``device``."""
-    with jax.default_device(device or jax.devices()[0]):
-        return _time_jax(freq, states, batch, dtype)
-
-
-def _time_jax(freq: float, states, batch: int, dtype) -> float:
+def compiled_jax(freq: float, states, batch: int, dtype, device=None):
+    """The jitted range on ``batch`` states in ``dtype`` on ``device``,
+    compiled and run once, as a call of no arguments."""
     dt = 1.0 / freq
-    limits = js.JointLimits.iiwa7(dt).astype(dtype)
-    reps = -(-batch // len(states[0]))
-    p, v, a = (jnp.asarray(np.tile(x, (reps, 1))[:batch], dtype) for x in states)
-    fn = jax.jit(lambda p, v, a: js.safe_acceleration_range(limits, dtype(dt), p, v, a))
-    start = time.perf_counter()
-    jax.block_until_ready(fn(p, v, a))  # compile
+    device = device or jax.devices()[0]
+    with jax.default_device(device):
+        limits = js.JointLimits.iiwa7(dt).astype(dtype)
+        reps = -(-batch // len(states[0]))
+        p, v, a = (jax.device_put(jnp.asarray(np.tile(x, (reps, 1))[:batch], dtype), device)
+                   for x in states)
+        fn = jax.jit(lambda p, v, a: js.safe_acceleration_range(limits, dtype(dt), p, v, a))
+        start = time.perf_counter()
+        # Compiled ahead: a jitted call outside this default-device context
+        # would miss its cache and compile again.
+        fn = fn.lower(p, v, a).compile()
+        jax.block_until_ready(fn(p, v, a))
     print(f"  {batch} x 7 {np.dtype(dtype).name}: compiled and ran once in "
           f"{time.perf_counter() - start:.1f} s", flush=True)
-    return calls_per_second(fn, p, v, a) * batch * 7
+    return lambda: fn(p, v, a)
 
 
 def calls_per_second(fn, *args) -> float:
@@ -101,19 +115,25 @@ def calls_per_second(fn, *args) -> float:
             return calls / elapsed
 
 
-def time_klimits(freq: float, states, n_calls: int = 20000) -> float | None:
-    """Joint evaluations per second of klimits (7-joint calls from Python)."""
+def klimits_timer(freq: float, states, n_calls: int = KLIMITS_CALLS):
+    """``() -> joint evaluations per second`` of klimits (7-joint calls from
+    Python, the first ``n_calls`` states), or None where it is not installed
+    (e.g. on an accelerator host)."""
     try:
         from peers import klimits_range
         f = klimits_range(freq)
-    except ImportError:  # klimits not installed (e.g. on an accelerator host)
+    except ImportError:
         return None
     p, v, a = states
     n = min(n_calls, len(p))
-    start = time.perf_counter()
-    for i in range(n):
-        f(p[i], v[i], a[i])
-    return n * 7 / (time.perf_counter() - start)
+
+    def rate() -> float:
+        start = time.perf_counter()
+        for i in range(n):
+            f(p[i], v[i], a[i])
+        return n * 7 / (time.perf_counter() - start)
+
+    return rate
 
 
 def main(argv=None) -> int:
@@ -124,57 +144,80 @@ def main(argv=None) -> int:
     parser.add_argument("--freq", type=float, default=4.0)
     parser.add_argument("--dtypes", default="float32,float64")
     parser.add_argument("--tag", default=None, help="results file suffix (default: machine)")
+    parser.add_argument("--rounds", type=int, default=5,
+                        help="interleaved timing rounds (klimits, then every configuration)")
     args = parser.parse_args(argv)
+    if args.rounds < 1:
+        parser.error(f"--rounds must be at least 1, got {args.rounds}")
     batches = [int(b) for b in args.batches.split(",")]
     dtypes = [np.dtype(d).type for d in args.dtypes.split(",")]
     info = machine()
     states = reachable_states(args.freq, min(max(batches), 65536))
-    ref = time_klimits(args.freq, states)
-    rows = []
-
-    def measure(batch, dtype, platform, device=None):
-        rate = time_jax(args.freq, states, batch, dtype, device)
-        rows.append({"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
-                     "platform": platform, "joint_evals_per_s": rate,
-                     "ratio_vs_klimits": None if ref is None else rate / ref})
-        print(f"  {platform} {batch} x 7 {np.dtype(dtype).name}: {rate:.3e} joint evals/s",
-              flush=True)
-        write(rows)  # after every row: a run cut off still leaves what it measured
-
-    tag = args.tag or f"{info['platform']}_{info['device']}".replace(" ", "_").replace("/", "_")
-
-    def write(rows):
-        text = report(args.freq, info, ref, rows)
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / f"throughput_{tag}.md").write_text(text)
-        (RESULTS / f"throughput_{tag}.json").write_text(json.dumps(
-            {"machine": info, "freq": args.freq, "klimits_joint_evals_per_s": ref,
-             "rows": rows}, indent=2))
-        return text
-
-    for batch in batches:
-        for dtype in dtypes:
-            measure(batch, dtype, info["platform"])
+    klimits = klimits_timer(args.freq, states)
+    configs = [(batch, dtype, info["platform"], None) for batch in batches for dtype in dtypes]
     if info["platform"] != "cpu":
         # Same-run peer on an accelerator host: the same jitted function on the
         # host's CPUs (klimits is usually not installed there).
-        for dtype in dtypes:
-            measure(min(max(batches), CPU_PEER_BATCH), dtype, "cpu (same host)",
-                    jax.devices("cpu")[0])
-    print(write(rows))
+        configs += [(min(max(batches), CPU_PEER_BATCH), dtype, "cpu (same host)",
+                     jax.devices("cpu")[0]) for dtype in dtypes]
+    calls = [compiled_jax(args.freq, states, batch, dtype, device)
+             for batch, dtype, _, device in configs]
+    tag = args.tag or f"{info['platform']}_{info['device']}".replace(" ", "_").replace("/", "_")
+    refs, rates = [], [[] for _ in configs]
+    for r in range(args.rounds):
+        if klimits is not None:
+            refs.append(klimits())
+        for (batch, dtype, where, _), call, got in zip(configs, calls, rates):
+            got.append(calls_per_second(call) * batch * 7)
+            print(f"  round {r + 1}: {where} {batch} x 7 {np.dtype(dtype).name}: "
+                  f"{got[-1]:.3e} joint evals/s", flush=True)
+        rows = [row(config, got, refs) for config, got in zip(configs, rates)]
+        text = write(tag, args.freq, info, refs, rows)  # every round: a run cut off keeps it
+    print(text)
     return 0
 
 
-def report(freq: float, info: dict, ref, rows) -> str:
+def row(config, rates: list, refs: list) -> dict:
+    """A results row: the median rate over the rounds and, where klimits was
+    timed, the median, least and greatest of the rounds' ratios."""
+    batch, dtype, where, _ = config
+    ratios = [got / ref for got, ref in zip(rates, refs)]
+    return {"batch": batch, "joints": batch * 7, "dtype": np.dtype(dtype).name,
+            "platform": where, "rounds": len(rates),
+            "joint_evals_per_s": float(np.median(rates)),
+            "joint_evals_per_s_rounds": rates,
+            "ratio_vs_klimits": float(np.median(ratios)) if ratios else None,
+            "ratio_vs_klimits_min": min(ratios) if ratios else None,
+            "ratio_vs_klimits_max": max(ratios) if ratios else None}
+
+
+def write(tag: str, freq: float, info: dict, refs: list, rows: list) -> str:
+    """Writes the results files; returns the table."""
+    text = report(freq, info, refs, rows)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"throughput_{tag}.md").write_text(text)
+    (RESULTS / f"throughput_{tag}.json").write_text(json.dumps(
+        {"machine": info, "freq": freq,
+         "klimits_joint_evals_per_s": float(np.median(refs)) if refs else None,
+         "klimits_joint_evals_per_s_rounds": refs, "rows": rows}, indent=2))
+    return text
+
+
+def report(freq: float, info: dict, refs: list, rows) -> str:
     """The results table, as Markdown."""
+    ref = (f"median {np.median(refs):.3e} joint evals/s over {len(refs)} rounds "
+           f"(least {min(refs):.3e}, greatest {max(refs):.3e})" if refs else "not installed")
     lines = [f"# Throughput of safe_acceleration_range ({freq:g} Hz iiwa states)", "",
              f"Machine: {info}", "",
-             f"klimits (7-joint Python calls, same run): "
-             f"{'not installed' if ref is None else f'{ref:.3e} joint evals/s'}", "",
+             f"klimits (7-joint Python calls, timed in each round): {ref}", "",
+             "Rates: medians over the rounds; x klimits: the median of the rounds' ratios "
+             "(least to greatest).", "",
              "| platform | batch x 7 | dtype | joint evals/s | x klimits |",
              "|---|---|---|---|---|"]
     for r in rows:
-        ratio = "-" if r["ratio_vs_klimits"] is None else f"{r['ratio_vs_klimits']:.1f}"
+        ratio = ("-" if r["ratio_vs_klimits"] is None else
+                 f"{r['ratio_vs_klimits']:.1f} ({r['ratio_vs_klimits_min']:.1f} to "
+                 f"{r['ratio_vs_klimits_max']:.1f})")
         lines.append(f"| {r['platform']} | {r['batch']} x 7 | {r['dtype']} "
                      f"| {r['joint_evals_per_s']:.3e} | {ratio} |")
     return "\n".join(lines) + "\n"

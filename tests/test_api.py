@@ -248,56 +248,64 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
-# The joint-major layout and the flat one compile the same elementwise
-# program; their ends differ only by rounding, through the root finder: at
-# 14 iterations every float64 end lies within 3e-12 rad/s^2 of its root
-# (search.Solver.iterations' comment), so two ends of one root within twice
-# that, with room for the residual's own rounding.
+# The joint-major layout and the C path (jaxsafe.native) run the same
+# elementwise algorithm; their ends differ only by rounding, through the root
+# finder: at 14 iterations every float64 end lies within 3e-12 rad/s^2 of its
+# root (search.Solver.iterations' comment), so two ends of one root within
+# twice that, with room for the residual's own rounding.
 LAYOUT_ATOL = 1e-11  # rad/s^2
 
 
-def test_joint_major_layout_gives_the_flat_layouts_range(monkeypatch):
-    """ranges._joint_major_operands (per-joint limits, a batch of states)
-    against the flat layout (ranges.JOINT_MAJOR off) on compacted calls
+def _c_rollout_states(limits, dt, robots: int, steps: int, seed: int):
+    """``(pos, vel, acc)``, each ``(steps * robots, 7)``: the states after
+    each step of random iiwa rollouts from rest, the ranges from the C path
+    (no compile) and the actions uniform in [-1, 1]."""
+    from jaxsafe import native
+
+    rng = np.random.default_rng(seed)
+    pos = vel = acc = np.zeros((robots, 7))
+    out = []
+    for _ in range(steps):
+        lo, hi = native.safe_acceleration_range(limits, dt, pos, vel, acc)
+        nxt = np.asarray(js.action_to_acceleration(rng.uniform(-1, 1, lo.shape), lo, hi))
+        pos, vel = (np.asarray(x) for x in js.step(pos, vel, acc, nxt, dt))
+        acc = nxt
+        out.append((pos, vel, acc))
+    return tuple(np.concatenate([o[i] for o in out]) for i in range(3))
+
+
+def test_joint_major_layout_gives_the_c_paths_range():
+    """ranges._joint_major_operands (per-joint limits, a batch of states) on
+    compacted calls against the C path, which evaluates each state alone
     (2 x 1280 x 7 states of 4 Hz rollouts, some of them perturbed past what
     is recoverable): the same range up to LAYOUT_ATOL and the same status,
-    unbatched with two batch axes and vmapped over the first (each copy
-    8960 elements, at least COMPACT_MIN_ELEMENTS; the vmap rule flattens
-    operands of shapes (rows, 1) and (rows, cols)). Limits per state, a
-    single state, a batch below COMPACT_MIN_ELEMENTS or a solver that does
-    not compact keep the flat layout. The rolled loop (one solve over both
-    sides, ranges._paired, on the layout's rows): the unrolled range
-    compiles in about 50 s here, and test_compact's large unbatched calls
-    already run this layout unrolled against the plain program's flat one."""
-    from helpers import iiwa_rollout_states
-
-    from jaxsafe import ranges
+    unbatched with two batch axes and vmapped over the first (each copy 8960
+    elements, at least COMPACT_MIN_ELEMENTS; the vmap rule flattens operands
+    of shapes (rows, 1) and (rows, cols)). Limits per state, a single state,
+    a batch below COMPACT_MIN_ELEMENTS or a solver that does not compact
+    keep the flat layout. The rolled loop (one solve over both sides,
+    ranges._paired, on the layout's rows), two compiles of about 16 s here:
+    the unrolled range compiles in about 50 s, and test_compact's large
+    unbatched calls already run this layout unrolled against the plain
+    program's flat one."""
+    from jaxsafe import native, ranges
 
     dt = 0.25
     limits = js.JointLimits.iiwa7(dt)
-    pos, vel, acc = (np.array(x) for x in iiwa_rollout_states(dt, 128, 20, seed=3))
-    vel[::97] *= 1.5  # some states past what is recoverable: flagged sides
     shape = (2, 1280, 7)
     assert 1280 * 7 >= search.COMPACT_MIN_ELEMENTS > 64 * 7
+    pos, vel, acc = _c_rollout_states(limits, dt, 128, 20, seed=3)
+    vel[::97] *= 1.5  # some states past what is recoverable: flagged sides
     state = tuple(x.reshape(shape) for x in (pos, vel, acc))
-    solver = js.Solver(unroll=False)
-
-    def ranges_of(joint_major: bool, vmapped: bool):
-        monkeypatch.setattr(ranges, "JOINT_MAJOR", joint_major)
-        jax.clear_caches()
-        fn = lambda p, v, a: js.safe_acceleration_range_with_status(  # noqa: E731
-            limits, dt, p, v, a, solver=solver)
-        return [np.asarray(x) for x in jax.jit(jax.vmap(fn) if vmapped else fn)(*state)]
-
-    # three compiles of the rolled range (about 16 s each here); the flat
-    # layout's vmapped call is the same solve as its unbatched one
-    lo_f, hi_f, st_f = ranges_of(False, vmapped=False)
-    assert (st_f != 0).any() and (st_f == 0).mean() > 0.9
-    for vmapped in (False, True):
-        lo_j, hi_j, st_j = ranges_of(True, vmapped)
-        np.testing.assert_array_equal(st_j, st_f)
-        np.testing.assert_allclose(lo_j, lo_f, rtol=0, atol=LAYOUT_ATOL)
-        np.testing.assert_allclose(hi_j, hi_f, rtol=0, atol=LAYOUT_ATOL)
+    lo_c, hi_c, st_c = native.safe_acceleration_range_with_status(limits, dt, *state)
+    assert (st_c != 0).any() and (st_c == 0).mean() > 0.9
+    fn = lambda p, v, a: js.safe_acceleration_range_with_status(  # noqa: E731
+        limits, dt, p, v, a, solver=js.Solver(unroll=False))
+    for f in (jax.jit(fn), jax.jit(jax.vmap(fn))):
+        lo, hi, st = (np.asarray(x) for x in f(*state))
+        np.testing.assert_array_equal(st, st_c)
+        np.testing.assert_allclose(lo, lo_c, rtol=0, atol=LAYOUT_ATOL)
+        np.testing.assert_allclose(hi, hi_c, rtol=0, atol=LAYOUT_ATOL)
     upper, lower = ranges.sides(limits, jnp.float64(dt), jnp.float64)
     xla = js.Solver(kernel="xla")
     assert ranges._use_joint_major(shape, upper, lower, xla)
