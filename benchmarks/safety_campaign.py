@@ -8,9 +8,15 @@ Each chunk draws ``--robots`` robots of 7 joints from a seed: asymmetric
 random limits (scale of the iiwa, see ``draw_chunk``), a prediction frequency
 log-uniform in [1, 1000] Hz, a jerk factor in [0.2, 1.0], a start at rest at a
 random position inside the limits, and an action mode (random, bang-bang with
-random switching, or constant). ``--start moving`` gives every joint a random
-velocity and acceleration as well (:func:`draw_start`), kept where the
-range's status there is OK (the other joints start at rest). The guarantee
+random switching, or constant). ``--limits shared`` draws one limit set,
+frequency and jerk factor per chunk for all its robots instead (arrays of one
+row): the range then sees limits constant over the batch and, where a chunk
+has at least ``COMPACT_MIN_ELEMENTS`` joints, lays its operands out
+joint-major (``jaxsafe.ranges._use_joint_major``), as a caller with one
+robot model does; per-robot limits keep the flat layout. ``--start moving``
+gives every joint a random velocity and acceleration as well
+(:func:`draw_start`), kept where the range's status there is OK (the other
+joints start at rest). The guarantee
 promises nothing there, since such states need not be reachable from rest;
 the campaign measures how the range degrades. A ``lax.scan`` rolls all of
 them through ``safe_acceleration_range`` and, in the same jitted computation, checks every
@@ -57,22 +63,28 @@ MAX_FLAGGED_LISTED = 50
 GUARANTEE = {np.dtype(np.float64): 1e-9, np.dtype(np.float32): 1e-4}
 
 
-def _draw_robots(rng, robots: int):
-    """Per-robot draws: limits, dt, start positions, action modes and frequencies."""
-    shape = (robots, N_JOINTS)
+def _draw_robots(rng, robots: int, shared: bool = False):
+    """Per-robot draws: limits, dt, start positions, action modes and frequencies.
+
+    ``shared``: one draw of the limits, dt and jerk factor for all robots,
+    arrays of one row (``(1, 7)``, dt ``(1, 1)``) that broadcast; the start
+    positions and modes stay per robot. ``info`` is per robot either way."""
+    rows = 1 if shared else robots
+    shape = (rows, N_JOINTS)
     u = lambda lo, hi, s=shape: rng.uniform(lo, hi, s)
     pmax, vmax, amax = u(1.0, 3.0), u(1.0, 3.5), u(5.0, 25.0)
     pmin, vmin, amin = -pmax * u(0.6, 1.4), -vmax * u(0.6, 1.4), -amax * u(0.6, 1.4)
-    freq = np.exp(u(np.log(1.0), np.log(1000.0), (robots, 1)))
+    freq = np.exp(u(np.log(1.0), np.log(1000.0), (rows, 1)))
     dt = 1.0 / freq
     jerk_factor = u(0.2, 1.0)
     jmax = jerk_factor * (amax - amin) / dt
     jmin = -jmax * u(0.7, 1.0)
     limits = js.JointLimits(pos_min=pmin, pos_max=pmax, vel_min=vmin, vel_max=vmax,
                             acc_min=amin, acc_max=amax, jerk_min=jmin, jerk_max=jmax)
-    pos0 = pmin + u(0.0, 1.0) * (pmax - pmin)
+    pos0 = pmin + u(0.0, 1.0, (robots, N_JOINTS)) * (pmax - pmin)
     mode = rng.integers(0, len(MODES), (robots, 1))
-    info = {"freq": freq[:, 0], "jerk_factor": jerk_factor, "mode": mode[:, 0]}
+    info = {"freq": np.broadcast_to(freq[:, 0], (robots,)),
+            "jerk_factor": np.broadcast_to(jerk_factor, (robots, N_JOINTS)), "mode": mode[:, 0]}
     return limits, dt, pos0, mode, freq, info
 
 
@@ -81,20 +93,24 @@ def _switch_probability(freq):
     return np.minimum(0.2, 20.0 / freq)
 
 
-def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None):
+def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None, shared: bool = False):
     """Limits, dt, start positions and actions of one chunk (deterministic in seed).
 
     The actions, ``(steps, robots, 7)``, are drawn here on the host (numpy).
     ``select`` (an index array): only those robots, with the draws they have
     in the whole chunk (every random number is still drawn, in the same
     order; the arithmetic on them is done for the selected robots only);
-    ``info`` still describes every robot of the chunk.
+    ``info`` still describes every robot of the chunk. ``shared``: one limit
+    set and dt for all robots (:func:`_draw_robots`).
     """
     rng = np.random.default_rng(seed)
-    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots)
+    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared)
     shape = (robots, N_JOINTS)
     robot = slice(None) if select is None else select  # a slice copies nothing
-    keep = lambda x: x[robot]  # noqa: E731
+
+    def keep(x):  # the selected robots' rows; a shared row stays as it is
+        return x[robot] if np.shape(x)[0] == robots else x
+
     rand = rng.uniform(-1.0, 1.0, (steps, *shape))[:, robot]
     switch = rng.uniform(0.0, 1.0, (steps, *shape))[:, robot] < keep(_switch_probability(freq))
     const = keep(rng.uniform(-1.0, 1.0, shape))
@@ -144,17 +160,18 @@ class DeviceActions(NamedTuple):
     switch_p: jax.Array  # (robots, 1) bang-bang switching probability per step
 
 
-def draw_chunk_device(seed: int, robots: int, dtype):
+def draw_chunk_device(seed: int, robots: int, dtype, shared: bool = False):
     """Like :func:`draw_chunk`, but the per-step actions are drawn on the device
     inside the scan (``jax.random``, keyed by seed, robot and step), so that no
     ``(steps, robots, 7)`` array is drawn on the host or copied (3.7 GB for
     65536 robots x 2000 steps in float32). Same per-robot draws."""
     rng = np.random.default_rng(seed)
-    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots)
+    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared)
     const = rng.uniform(-1.0, 1.0, (robots, N_JOINTS))
     keys = jax.random.split(jax.random.key(seed), robots)
+    switch_p = np.broadcast_to(_switch_probability(freq), (robots, 1))
     gen = DeviceActions(keys, jnp.asarray(mode, jnp.int32),
-                        jnp.asarray(const, dtype), jnp.asarray(_switch_probability(freq), dtype))
+                        jnp.asarray(const, dtype), jnp.asarray(switch_p, dtype))
     return limits.astype(dtype), dt.astype(dtype), pos0.astype(dtype), gen, info
 
 
@@ -276,17 +293,21 @@ def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None
 
 
 def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select=None,
-         start: str = "rest"):
+         start: str = "rest", shared: bool = False):
     """Draw chunk ``seed`` and check it; ``select`` (an index array) keeps only
     those robots, with the actions they had in the whole chunk (replay).
-    ``info["moving"]``: how many joints start moving (``start="moving"``)."""
+    ``info["moving"]``: how many joints start moving (``start="moving"``);
+    ``shared``: one limit set and dt for the chunk (:func:`_draw_robots`)."""
+    def rows(x):  # the selected robots' rows; a shared row stays as it is
+        return x[select] if np.shape(x)[0] == robots else x
+
     sel = (lambda tree: tree) if select is None else (
-        lambda tree: jax.tree_util.tree_map(lambda x: x[select], tree))
+        lambda tree: jax.tree_util.tree_map(rows, tree))
     if device_actions:
-        limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype)
+        limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype, shared)
         limits, dt, pos0, gen = sel((limits, dt, pos0, gen))
     else:
-        limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select)
+        limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select, shared)
     vel0 = acc0 = None
     if start == "moving":
         vel0, acc0 = draw_start(seed, limits, dt, pos0, robots, select)
@@ -298,9 +319,10 @@ def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select
 
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
              device_actions: bool = False, max_seconds: float = np.inf, progress=None,
-             start: str = "rest"):
+             start: str = "rest", shared: bool = False):
     """Check chunks until ``joint_steps`` (or, after a chunk, until ``max_seconds``
-    have passed: then fewer, as reported); ``progress(dict)`` after each chunk."""
+    have passed: then fewer, as reported); ``progress(dict)`` after each chunk;
+    ``shared``: one limit set and dt per chunk (:func:`_draw_robots`)."""
     per_chunk = robots * N_JOINTS * steps
     chunks = max(int(np.ceil(joint_steps / per_chunk)), 1)
     worst_all = np.full(4, -np.inf)
@@ -312,7 +334,7 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
     t0 = time.perf_counter()
     for c in range(chunks):
         seed = seed0 + c
-        out, info = _run(seed, robots, steps, dtype, device_actions, start=start)
+        out, info = _run(seed, robots, steps, dtype, device_actions, start=start, shared=shared)
         moving += info.get("moving", 0)
         worst, local, counts, flags = jax.device_get(out)
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
@@ -340,7 +362,8 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
         if elapsed > max_seconds:
             break
     seconds = time.perf_counter() - t0
-    return {"start": start, "moving_joints": moving, "joint_steps": done * per_chunk,
+    return {"start": start, "limits": "shared" if shared else "random",
+            "moving_joints": moving, "joint_steps": done * per_chunk,
             "chunks": done, "robots": robots,
             "steps": steps, "dtype": np.dtype(dtype).name, "seconds": seconds,
             "actions": "device" if device_actions else "host",
@@ -353,10 +376,12 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
 
 
 def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False,
-           start: str = "rest") -> None:
+           start: str = "rest", shared: bool = False) -> None:
+    """One robot of a chunk again (with ``shared``, alone it runs the flat
+    layout: the same range up to rounding)."""
     seed, robot = (int(x) for x in spec.split(":"))
     (worst, _, counts, _), info = _run(seed, robots, steps, dtype, device_actions,
-                                    select=np.array([robot]), start=start)
+                                    select=np.array([robot]), start=start, shared=shared)
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
@@ -382,15 +407,21 @@ def main(argv=None) -> int:
     parser.add_argument("--start", choices=["rest", "moving"], default="rest",
                         help="moving: random start velocities and accelerations where "
                              "their status is OK (draw_start)")
+    parser.add_argument("--limits", choices=["random", "shared"], default="random",
+                        help="shared: one random limit set, frequency and jerk factor per "
+                             "chunk for all its robots (the joint-major layout)")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
+    shared = args.limits == "shared"
     dtype = np.dtype(args.dtype).type
     if args.replay:
-        replay(args.replay, args.robots, args.steps, dtype, args.device_actions, args.start)
+        replay(args.replay, args.robots, args.steps, dtype, args.device_actions, args.start,
+               shared)
         return 0
     out = campaign(args.joint_steps, args.robots, args.steps, dtype, args.seed,
                    args.device_actions, args.max_seconds,
-                   progress=lambda d: print(json.dumps(d), flush=True), start=args.start)
+                   progress=lambda d: print(json.dumps(d), flush=True), start=args.start,
+                   shared=shared)
     info = machine()
     out["machine"] = info
     start_line = ("Start: at rest at a random position inside the limits." if args.start == "rest"
@@ -400,7 +431,9 @@ def main(argv=None) -> int:
     lines = [f"# Safety campaign ({out['dtype']})", "", f"Machine: {info}", "",
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
-             "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits)", "",
+             "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits"
+             + (", one set, frequency and jerk factor per chunk for all its robots"
+                if shared else "") + ")", "",
              start_line, "",
              "Worst signed excess over the limits as a fraction of the span (> 0: a violation;",
              "<= 0: none, and how close the motion came): of the commanded setpoint",
@@ -419,7 +452,8 @@ def main(argv=None) -> int:
               "`python benchmarks/safety_campaign.py --replay S:R "
               f"--robots {out['robots']} --steps {out['steps']} --dtype {out['dtype']}"
               f"{' --device-actions' if out['actions'] == 'device' else ''}"
-              f"{' --start moving' if args.start == 'moving' else ''}`):", ""]
+              f"{' --start moving' if args.start == 'moving' else ''}"
+              f"{' --limits shared' if shared else ''}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
     if out["flagged"]:
@@ -430,7 +464,8 @@ def main(argv=None) -> int:
                   f"{f['status']} |" for f in out["flagged"]]
     text = "\n".join(lines) + "\n"
     print(text)
-    tag = (args.tag or info["platform"]) + ("_moving" if args.start == "moving" else "")
+    tag = ((args.tag or info["platform"]) + ("_moving" if args.start == "moving" else "")
+           + ("_shared" if shared else ""))
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"safety_campaign_{out['dtype']}_{tag}.md").write_text(text)
     (RESULTS / f"safety_campaign_{out['dtype']}_{tag}.json").write_text(json.dumps(out, indent=2))
