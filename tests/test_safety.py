@@ -189,6 +189,32 @@ def test_campaign_draw_of_selected_robots_is_their_part_of_the_whole_chunk():
     assert np.unique(whole[4]["mode"][robots]).size > 1  # not all of one action mode
 
 
+def test_campaign_shared_limits_are_one_row_for_the_whole_chunk():
+    """--limits shared: one limit set and dt per chunk, as rows that broadcast
+    (constant over the batch, so the range may take the joint-major layout);
+    start positions, actions and the info stay per robot, and a replay's
+    selected robots get the whole chunk's draws."""
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from safety_campaign import draw_chunk
+
+    limits, dt, pos0, acts, info = draw_chunk(4, 64, 30, np.float64, shared=True)
+    assert np.shape(dt) == (1, 1)
+    assert all(np.shape(v) == (1, 7) for v in jax.tree_util.tree_leaves(limits))
+    assert pos0.shape == (64, 7) and acts.shape == (30, 64, 7)
+    assert np.unique(pos0[:, 0]).size == 64 and np.unique(info["freq"]).size == 1
+    assert ((pos0 >= np.asarray(limits.pos_min)) & (pos0 <= np.asarray(limits.pos_max))).all()
+    robots = np.array([0, 9, 63])
+    part = draw_chunk(4, 64, 30, np.float64, select=robots, shared=True)
+    leaves = jax.tree_util.tree_leaves
+    for got, full in zip(leaves(part[:2]), leaves((limits, dt))):
+        np.testing.assert_array_equal(got, full)
+    np.testing.assert_array_equal(part[2], pos0[robots])
+    np.testing.assert_array_equal(part[3], acts[:, robots])
+
+
 # A state with status OK whose range is wider than exact (session 15). Joint 1
 # of the iiwa at 1 Hz, moving fast toward pos_min: the lower side accepts its
 # lower end through the return certificate, whose return to acceleration 0
