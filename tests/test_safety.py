@@ -404,6 +404,36 @@ def test_float32_states_the_campaign_flagged_empty_have_a_range(unroll):
     assert (lo <= hi).all()
 
 
+# Session 39: an EMPTY step of the float32 CPU campaign with shared limits
+# (`safety_campaign.py --joint-steps 1e9 --robots 2048 --steps 1000 --dtype
+# float32 --limits shared`, replay 5:145, joint 0, step 217, 5.088 Hz;
+# benchmarks/results/safety_campaign_float32_cpu_s39_shared.json): limits
+# (pos, vel, acc, jerk min / max), dt and the state, reached by a bang-bang
+# policy riding near vel_min. float64 finds the range [14.109004, 14.123295]
+# there (both ends roots); float32's lower side finds no root and returns
+# its certificate tail, 14.1230545, 2 ulps above the upper end 14.1230526.
+# The collapsed range kept every limit (no excess in the campaign). The flat
+# layout flagged this chunk too (1 robot-joint, against 4 joint-major), so it
+# is float32's resolution, not the layout. Not fixed.
+SHARED_EMPTY_LIMITS = (-2.132795810699463, 2.6100058555603027, -1.4446468353271484,
+                       1.1131880283355713, -19.739002227783203, 22.95355224609375,
+                       -71.86012268066406, 99.0152816772461)
+SHARED_EMPTY_DT = 0.19653984904289246
+SHARED_EMPTY_STATE = (1.0356011390686035, -1.4039970636367798, -2.631497621536255)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="float32's lower side misses a root 0.014 rad/s^2 "
+                   "below the upper end (session 39); float64 finds the range")
+def test_float32_finds_the_range_float64_finds_at_the_shared_limits_empty_state():
+    limits = js.JointLimits(**{name: np.float32(v)
+                               for name, v in zip(LIMIT_FIELDS, SHARED_EMPTY_LIMITS)})
+    lo, hi, status = (np.asarray(x) for x in js.safe_acceleration_range_with_status(
+        limits, np.float32(SHARED_EMPTY_DT), *map(np.float32, SHARED_EMPTY_STATE),
+        unroll=False))
+    assert status == js.Status.OK and lo <= hi
+
+
 # Session 37: the float32 GPU campaign's last EMPTY step (replay 0:25465, joint
 # 1, step 373, benchmarks/results/safety_campaign_float32_gpu_s36_fixed.json):
 # limits (pos, vel, acc, jerk min / max), dt, state, and the two ends the H200's
