@@ -410,11 +410,15 @@ def test_float32_states_the_campaign_flagged_empty_have_a_range(unroll):
 # benchmarks/results/safety_campaign_float32_cpu_s39_shared.json): limits
 # (pos, vel, acc, jerk min / max), dt and the state, reached by a bang-bang
 # policy riding near vel_min. float64 finds the range [14.109004, 14.123295]
-# there (both ends roots); float32's lower side finds no root and returns
-# its certificate tail, 14.1230545, 2 ulps above the upper end 14.1230526.
-# The collapsed range kept every limit (no excess in the campaign). The flat
-# layout flagged this chunk too (1 robot-joint, against 4 joint-major), so it
-# is float32's resolution, not the layout. Not fixed.
+# there (both ends roots); float32's lower side returns its certificate
+# tail, 14.1230545, 2 ulps above the upper end 14.1230526. Cause: float32's
+# LIMIT_MARGIN (1.5e-5 of the span) raises the lower side's residual by that
+# much (its float32 values lie 1.52e-5 above float64's on a grid over the
+# range), and that residual falls only 9.5e-4 per rad/s^2 there, so its
+# root moves up by 0.016 rad/s^2, past the upper end: a range narrower than
+# the margin over the slope vanishes in float32. The collapsed range kept
+# every limit (no excess in the campaign). The flat layout flagged this chunk
+# too (1 robot-joint, against 4 joint-major). Not fixed.
 SHARED_EMPTY_LIMITS = (-2.132795810699463, 2.6100058555603027, -1.4446468353271484,
                        1.1131880283355713, -19.739002227783203, 22.95355224609375,
                        -71.86012268066406, 99.0152816772461)
@@ -423,8 +427,8 @@ SHARED_EMPTY_STATE = (1.0356011390686035, -1.4039970636367798, -2.63149762153625
 
 
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="float32's lower side misses a root 0.014 rad/s^2 "
-                   "below the upper end (session 39); float64 finds the range")
+                   reason="float32's LIMIT_MARGIN moves the lower side's root 0.016 "
+                   "rad/s^2 up, past the upper end (session 39); float64 finds the range")
 def test_float32_finds_the_range_float64_finds_at_the_shared_limits_empty_state():
     limits = js.JointLimits(**{name: np.float32(v)
                                for name, v in zip(LIMIT_FIELDS, SHARED_EMPTY_LIMITS)})
