@@ -41,9 +41,9 @@ import jaxsafe as js  # noqa: E402
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 MIN_SECONDS = 0.5  # time each configuration for at least this long
 CPU_PEER_BATCH = 65536  # largest batch timed on the host CPU beside an accelerator
-# klimits calls per round: about 0.5 s at its 1.6e5 to 3.2e5 joint evaluations/s
-# here, as long as MIN_SECONDS, so that each round's ratio compares timings
-# of the same span of the machine's drift.
+# klimits calls per round: 0.3 to 0.7 s at its 1.6e5 to 3.2e5 joint
+# evaluations/s here, about MIN_SECONDS, so that each round's ratio compares
+# timings over a like span of the machine's drift.
 KLIMITS_CALLS = 15000
 
 
@@ -116,22 +116,22 @@ def calls_per_second(fn, *args) -> float:
 
 
 def klimits_timer(freq: float, states, n_calls: int = KLIMITS_CALLS):
-    """``() -> joint evaluations per second`` of klimits (7-joint calls from
-    Python, the first ``n_calls`` states), or None where it is not installed
-    (e.g. on an accelerator host)."""
+    """``() -> joint evaluations per second`` of klimits (``n_calls`` 7-joint
+    calls from Python, cycling through the states), or None where it is not
+    installed (e.g. on an accelerator host)."""
     try:
         from peers import klimits_range
         f = klimits_range(freq)
     except ImportError:
         return None
     p, v, a = states
-    n = min(n_calls, len(p))
 
     def rate() -> float:
         start = time.perf_counter()
-        for i in range(n):
-            f(p[i], v[i], a[i])
-        return n * 7 / (time.perf_counter() - start)
+        for i in range(n_calls):
+            k = i % len(p)
+            f(p[k], v[k], a[k])
+        return n_calls * 7 / (time.perf_counter() - start)
 
     return rate
 
