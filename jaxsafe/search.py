@@ -638,20 +638,23 @@ def _vmappable_solver(solver: Solver, compact: bool):
         first, rest = _passes(solver)
         first = first(*operands)
         run = jnp.isnan(first)
-        # Behind a barrier: where the side fields are one per row (the
-        # joint-major layout), XLA otherwise split the first pass into
-        # kernels around the side fields' own subexpressions once the switch
-        # below took it as an operand: 4.0 against 2.2 ms for the first pass
-        # and the gathered rest on 4096 x 7 reachable 4 Hz float32 states
-        # (scratch timing, 2-core AMD EPYC, session 38).
-        first, run = jax.lax.optimization_barrier((first, run))
+        on_kernels = solver.kernel in PALLAS_KERNELS
+        if not on_kernels:
+            # Behind a barrier: where the side fields are one per row (the
+            # joint-major layout), XLA otherwise split the first pass into
+            # kernels around the side fields' own subexpressions once the
+            # switch below took it as an operand: 4.0 against 2.2 ms for the
+            # first pass and the gathered rest on 4096 x 7 reachable 4 Hz
+            # float32 states (scratch timing, 2-core AMD EPYC, session 38).
+            # The kernels' operands are flat, and their program stays as it
+            # was measured.
+            first, run = jax.lax.optimization_barrier((first, run))
 
         # The elements that search are gathered into the smallest buffer that
         # holds them (COMPACT_FRACTIONS of all, COMPACT_FRACTIONS_KERNEL for
         # the kernels); where none does, the plain program runs on all
         # elements instead.
         n = first.size
-        on_kernels = solver.kernel in PALLAS_KERNELS
         fractions = COMPACT_FRACTIONS_KERNEL if on_kernels else COMPACT_FRACTIONS
         sizes = sorted({max(1, int(np.ceil(f * n))) for f in fractions})
         count = jnp.sum(run)
