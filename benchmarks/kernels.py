@@ -57,7 +57,7 @@ def _variant(name: str):
     ``search.COMPACT_FRACTIONS_KERNEL``,
     restored).
     """
-    # _flat_operands and the block and buffer settings are read when a
+    # _flat_operands, JOINT_MAJOR and the block and buffer settings are read when a
     # function is traced, and jit caches its traces
     # (ranges._range_with_status is jitted), so a variant that changes them
     # clears the caches around it.

@@ -12,7 +12,7 @@ random switching, or constant). ``--limits shared`` draws one limit set,
 frequency and jerk factor per chunk for all its robots instead (arrays of one
 row): the range then sees limits constant over the batch and, where a chunk
 has at least ``COMPACT_MIN_ELEMENTS`` joints, lays its operands out
-joint-major (``jaxsafe.ranges._use_joint_major``), as a caller with one
+joint-major on XLA:CPU (``jaxsafe.ranges._use_joint_major``), as a caller with one
 robot model does; per-robot limits keep the flat layout. ``--start moving``
 gives every joint a random velocity and acceleration as well
 (:func:`draw_start`), kept where the range's status there is OK (the other
@@ -377,8 +377,10 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
 
 def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False,
            start: str = "rest", shared: bool = False) -> None:
-    """One robot of a chunk again (with ``shared``, alone it runs the flat
-    layout: the same range up to rounding)."""
+    """One robot of a chunk again. With ``shared``, alone it runs the flat
+    layout, whose rounding may differ from the joint-major layout's of the
+    whole chunk, so a flag may not recur (seen: a flagged robot of the
+    session 39 float32 campaign replayed with none)."""
     seed, robot = (int(x) for x in spec.split(":"))
     (worst, _, counts, _), info = _run(seed, robots, steps, dtype, device_actions,
                                     select=np.array([robot]), start=start, shared=shared)

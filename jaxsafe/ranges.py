@@ -101,9 +101,15 @@ def _flat_operands(shape, *operands):
 # of 1024, 0.433 on 56 of 512; on the flat layout's materialized operands
 # 0.61 ms, and materializing them took 0.68 ms more.
 JOINT_MAJOR_SPLITS = (4, 2, 1)
+# The joint-major layout only where each row holds at least this many states:
+# its inner loop, over a row's columns, is what XLA:CPU vectorizes (8 float32
+# lanes of AVX2), and a row of a few states (a batch of one robot with a very
+# long last axis, say) would leave it a short scalar loop. Below it the flat
+# layout runs; the layout was measured only at 1024 states per row and up.
+JOINT_MAJOR_MIN_COLS = 64
 # Whether :func:`_range_from_sides` may take the joint-major layout (a switch
-# for benchmarks/kernels.py's peers; traced values, so clear jax's caches
-# when changing it).
+# for benchmarks/kernels.py's peers; read when a function is traced, so clear
+# jax's caches when changing it).
 JOINT_MAJOR = True
 
 
@@ -122,8 +128,8 @@ def _joint_major_operands(shape, upper: Side, lower: Side, dt, pos, vel, acc):
     ``h * joints + j`` holding joint ``j`` of the ``h``-th of ``k`` parts of
     the batch (``k`` from :data:`JOINT_MAJOR_SPLITS`); each side field,
     constant over the batch, becomes one value per row, ``(rows, 1)``, as
-    does ``dt`` where it is constant over the batch (else it is laid out as
-    the state). XLA:CPU then runs the elementwise solve as a loop nest whose
+    does ``dt`` (constant over the batch too: the sides depend on it). XLA:CPU
+    then runs the elementwise solve as a loop nest whose
     inner loop, over a row's columns, is vectorized with the side fields
     loaded once per row, instead of streaming every side field broadcast to
     every element (:func:`_flat_operands`). Nothing changes in the algorithm;
@@ -137,7 +143,7 @@ def _joint_major_operands(shape, upper: Side, lower: Side, dt, pos, vel, acc):
     """
     *batch, joints = shape
     count = int(np.prod(batch))
-    k = next(k for k in JOINT_MAJOR_SPLITS if count % k == 0)
+    k = _splits(count)
     rows, cols = k * joints, count // k
 
     def per_row(v):  # constant over the batch: one value per row
@@ -155,18 +161,28 @@ def _joint_major_operands(shape, upper: Side, lower: Side, dt, pos, vel, acc):
         stacked = jax.lax.optimization_barrier(jnp.stack([y.astype(ys[0].dtype) for y in ys]))
         return tuple(back(z).astype(y.dtype) for z, y in zip(stacked, ys))
 
-    dt = per_row(dt) if _batch_constant(dt, shape) else laid_out(dt)
+    dt = per_row(dt)
     upper, lower = jax.tree_util.tree_map(per_row, (upper, lower))
     operands = (upper, lower, dt, laid_out(pos), laid_out(vel), laid_out(acc))
     return jax.lax.optimization_barrier(operands), undo
 
 
-def _use_joint_major(shape, upper: Side, lower: Side, solver: Solver) -> bool:
+def _splits(count: int) -> int:
+    """The parts of a batch of ``count`` states (:data:`JOINT_MAJOR_SPLITS`)."""
+    return next(k for k in JOINT_MAJOR_SPLITS if count % k == 0)
+
+
+def _use_joint_major(shape, upper: Side, lower: Side, dt, solver: Solver) -> bool:
     """Whether :func:`_range_from_sides` lays its operands out joint-major:
-    a batch of states, side fields constant over it (limits per joint,
-    ``dt`` not per state), XLA's program (the Pallas kernels take 1-D
-    operands of one length), and a compacted solve: at least
-    ``COMPACT_MIN_ELEMENTS`` elements with ``solver.compact``.
+    a batch of states, at least :data:`JOINT_MAJOR_MIN_COLS` to a row, with
+    the side fields and ``dt`` constant over it (limits per joint, one dt),
+    XLA's program in a process without CUDA (where it was measured; the
+    Pallas kernels take 1-D operands of one length, and a CUDA host's CPU
+    calls keep the flat layout), and a compacted solve: at least
+    ``COMPACT_MIN_ELEMENTS`` elements with ``solver.compact``. Under
+    ``jax.vmap`` it is chosen per copy, and the solver's vmap rule
+    (``search.flattening_rule``) broadcasts the side fields back to every
+    element, so there the layout only costs its transposes.
 
     Only the compacted solve: there each pass is one loop kernel
     (``search._one_kernel``). XLA's compile of the plain unrolled program on
@@ -175,10 +191,13 @@ def _use_joint_major(shape, upper: Side, lower: Side, solver: Solver) -> bool:
     ``tests/test_api.py`` without finishing (2-core AMD EPYC, jaxlib 0.10.2,
     session 38); the plain program is the flat layout's, as before.
     """
-    on_xla = solver.kernel == "xla" or (solver.kernel == "auto" and not _has_cuda())
-    return (JOINT_MAJOR and on_xla and solver.compact and len(shape) >= 2
+    on_xla_cpu = solver.kernel in ("xla", "auto") and not _has_cuda()
+    count = int(np.prod(shape[:-1]))
+    leaves = jax.tree_util.tree_leaves((upper, lower, dt))
+    return (JOINT_MAJOR and on_xla_cpu and solver.compact and len(shape) >= 2
+            and count // _splits(count) >= JOINT_MAJOR_MIN_COLS
             and int(np.prod(shape)) >= COMPACT_MIN_ELEMENTS
-            and all(_batch_constant(v, shape) for v in jax.tree_util.tree_leaves((upper, lower))))
+            and all(_batch_constant(v, shape) for v in leaves))
 
 
 def _check_inputs(limits: JointLimits, dt, **state) -> tuple[int, ...]:
@@ -263,7 +282,8 @@ def _range_with_status(limits: JointLimits, dt, pos, vel, acc, solver: Solver = 
 
 def _paired(upper: Side, lower: Side, dt, pos, vel, acc):
     """Both sides' operands as one solve's: ``(side, dt, pos, vel, acc)``
-    of twice the length, the lower side's (the mirrored state) after the
+    of twice the length along the first axis (twice the rows of the
+    joint-major layout), the lower side's (the mirrored state) after the
     upper side's. Materialized (a barrier): a concatenation fused into the
     solve is re-selected at every use of its operand."""
     cat = lambda up, low: jnp.concatenate([up, low])  # noqa: E731
@@ -273,7 +293,8 @@ def _paired(upper: Side, lower: Side, dt, pos, vel, acc):
 
 
 def _pair_ends(upper: Side, lower: Side, dt, pos, vel, acc, solver: Solver):
-    """``(hi, -lo, hi flagged, lo flagged)`` on flat operands of one length.
+    """``(hi, -lo, hi flagged, lo flagged)`` on the flat or the joint-major
+    layout's operands (:func:`_flat_operands`, :func:`_joint_major_operands`).
 
     Where the loop is rolled, one solve over both sides (:func:`_paired`):
     the program holds the solve once instead of twice, half its size, with
@@ -421,7 +442,7 @@ def _range_from_sides(upper: Side, lower: Side, dt, pos, vel, acc,
     if solver.unroll is None:  # the default loop, resolved (internal callers' DEFAULT_SOLVER)
         solver = check_solver(solver)
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape, upper.a_max.shape)
-    if _use_joint_major(shape, upper, lower, solver):
+    if _use_joint_major(shape, upper, lower, dt, solver):
         (upper, lower, dt, pos, vel, acc), undo = _joint_major_operands(
             shape, upper, lower, dt, pos, vel, acc)
     else:

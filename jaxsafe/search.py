@@ -437,7 +437,8 @@ def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: boo
 
 
 def _roots(bracket, solver: Solver):
-    """The root finder on ``bracket`` (operands of one length, see below)."""
+    """The root finder on ``bracket`` (operands that broadcast to one shape,
+    see below)."""
     side, dt, pos, vel, acc, target, xl, cl, xh, gh, part = bracket
 
     def g_parts(x):  # returned by the search where their maximum is <= 0
@@ -572,14 +573,13 @@ def gathered(mask, operands, fn, default, size: int, scatter: bool = False):
     ``size`` masked elements (a static int; where more are masked, those past
     the first ``size`` keep ``default``).
 
-    ``fn`` is elementwise over 1-D operands of one length and returns one
-    array; the operands broadcast to ``mask``'s shape (gathered as 1-D
-    buffers, :func:`_take_flat`). The masked elements are gathered into
-    buffers of ``size`` elements, ``fn`` runs once on them (one kernel, on
-    every core), and the results are scattered back. Gathered back instead (each element taking
-    its rank's result), this took 6.5 against 1.6 ms with the solve as ``fn``
-    on 28 672 float32 elements, 3 584 of them masked (2-core AMD EPYC,
-    session 33).
+    ``operands`` broadcast to ``mask``'s shape; ``fn`` is elementwise and
+    returns one array. The masked elements are gathered into 1-D buffers of
+    ``size`` elements (:func:`_take_flat`), ``fn`` runs once on them (one
+    kernel, on every core), and the results are scattered back. Gathered
+    back instead (each element taking its rank's result), this took 6.5
+    against 1.6 ms with the solve as ``fn`` on 28 672 float32 elements, 3 584
+    of them masked (2-core AMD EPYC, session 33).
 
     ``scatter``: find the masked elements by scattering each one's index to
     its rank (one pass; the compacted kernels' path, ``Solver.kernel``
@@ -639,15 +639,15 @@ def _vmappable_solver(solver: Solver, compact: bool):
         first = first(*operands)
         run = jnp.isnan(first)
         on_kernels = solver.kernel in PALLAS_KERNELS
-        if not on_kernels:
-            # Behind a barrier: where the side fields are one per row (the
-            # joint-major layout), XLA otherwise split the first pass into
+        if np.shape(side.a_max) != np.shape(operands[2]):
+            # Behind a barrier where the side fields are one per row (the
+            # joint-major layout): XLA otherwise split the first pass into
             # kernels around the side fields' own subexpressions once the
             # switch below took it as an operand: 4.0 against 2.2 ms for the
             # first pass and the gathered rest on 4096 x 7 reachable 4 Hz
             # float32 states (scratch timing, 2-core AMD EPYC, session 38).
-            # The kernels' operands are flat, and their program stays as it
-            # was measured.
+            # On the flat layout (the kernels', vmapped calls', limits per
+            # state) the program stays as it was measured before.
             first, run = jax.lax.optimization_barrier((first, run))
 
         # The elements that search are gathered into the smallest buffer that

@@ -274,7 +274,7 @@ def _c_rollout_states(limits, dt, robots: int, steps: int, seed: int):
     return tuple(np.concatenate([o[i] for o in out]) for i in range(3))
 
 
-def test_joint_major_layout_gives_the_c_paths_range():
+def test_joint_major_layout_gives_the_c_paths_range(monkeypatch):
     """ranges._joint_major_operands (per-joint limits, a batch of states) on
     compacted calls against the C path, which evaluates each state alone
     (2 x 1280 x 7 states of 4 Hz rollouts, some of them perturbed past what
@@ -300,18 +300,28 @@ def test_joint_major_layout_gives_the_c_paths_range():
     lo_c, hi_c, st_c = native.safe_acceleration_range_with_status(limits, dt, *state)
     assert (st_c != 0).any() and (st_c == 0).mean() > 0.9
     fn = lambda p, v, a: js.safe_acceleration_range_with_status(  # noqa: E731
-        limits, dt, p, v, a, solver=js.Solver(unroll=False))
-    for f in (jax.jit(fn), jax.jit(jax.vmap(fn))):
+        limits, dt, p, v, a, solver=js.Solver(kernel="xla", unroll=False))
+    laid_out = []  # the shapes the layout was taken for, as traced
+    layout = ranges._joint_major_operands
+    monkeypatch.setattr(ranges, "_joint_major_operands",
+                        lambda shape, *a: laid_out.append(shape) or layout(shape, *a))
+    for f, traced in ((jax.jit(fn), shape), (jax.jit(jax.vmap(fn)), shape[1:])):
         lo, hi, st = (np.asarray(x) for x in f(*state))
+        assert laid_out.pop() == traced and not laid_out
         np.testing.assert_array_equal(st, st_c)
         np.testing.assert_allclose(lo, lo_c, rtol=0, atol=LAYOUT_ATOL)
         np.testing.assert_allclose(hi, hi_c, rtol=0, atol=LAYOUT_ATOL)
-    upper, lower = ranges.sides(limits, jnp.float64(dt), jnp.float64)
+    dt_ = jnp.float64(dt)
+    upper, lower = ranges.sides(limits, dt_, jnp.float64)
     xla = js.Solver(kernel="xla")
-    assert ranges._use_joint_major(shape, upper, lower, xla)
-    assert not ranges._use_joint_major((7,), upper, lower, xla)
-    assert not ranges._use_joint_major((64, 7), upper, lower, xla)
-    assert not ranges._use_joint_major(shape, upper, lower, js.Solver(kernel="pallas"))
-    assert not ranges._use_joint_major(shape, upper, lower, js.Solver(kernel="xla", compact=False))
+    assert ranges._use_joint_major(shape, upper, lower, dt_, xla)
+    assert not ranges._use_joint_major((7,), upper, lower, dt_, xla)
+    assert not ranges._use_joint_major((64, 7), upper, lower, dt_, xla)
+    # one state to a row of the layout: its inner loop would be one long
+    assert not ranges._use_joint_major((1, 9000), upper, lower, dt_, xla)
+    assert not ranges._use_joint_major(shape, upper, lower, dt_, js.Solver(kernel="pallas"))
+    assert not ranges._use_joint_major(shape, upper, lower, dt_,
+                                       js.Solver(kernel="xla", compact=False))
     per_state = upper._replace(p_lim=jnp.broadcast_to(upper.p_lim, shape))
-    assert not ranges._use_joint_major(shape, per_state, lower, xla)
+    assert not ranges._use_joint_major(shape, per_state, lower, dt_, xla)
+    assert not ranges._use_joint_major(shape, upper, lower, jnp.full(shape[:-1] + (1,), dt_), xla)
