@@ -88,6 +88,12 @@ def _draw_robots(rng, robots: int, shared: bool = False):
     return limits, dt, pos0, mode, freq, info
 
 
+def _rows(x, robots: int, robot):
+    """The rows ``robot`` (a slice or an index array) of ``x``, per robot
+    ``(robots, ...)``; a shared row (``--limits shared``) stays as it is."""
+    return x[robot] if np.shape(x)[0] == robots else x
+
+
 def _switch_probability(freq):
     """Bang-bang switching probability per step: 20 switches/s, at most 0.2 per step."""
     return np.minimum(0.2, 20.0 / freq)
@@ -107,9 +113,7 @@ def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None, shared: b
     limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared)
     shape = (robots, N_JOINTS)
     robot = slice(None) if select is None else select  # a slice copies nothing
-
-    def keep(x):  # the selected robots' rows; a shared row stays as it is
-        return x[robot] if np.shape(x)[0] == robots else x
+    keep = functools.partial(_rows, robots=robots, robot=robot)
 
     rand = rng.uniform(-1.0, 1.0, (steps, *shape))[:, robot]
     switch = rng.uniform(0.0, 1.0, (steps, *shape))[:, robot] < keep(_switch_probability(freq))
@@ -298,11 +302,8 @@ def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select
     those robots, with the actions they had in the whole chunk (replay).
     ``info["moving"]``: how many joints start moving (``start="moving"``);
     ``shared``: one limit set and dt for the chunk (:func:`_draw_robots`)."""
-    def rows(x):  # the selected robots' rows; a shared row stays as it is
-        return x[select] if np.shape(x)[0] == robots else x
-
-    sel = (lambda tree: tree) if select is None else (
-        lambda tree: jax.tree_util.tree_map(rows, tree))
+    sel = (lambda tree: tree) if select is None else (lambda tree: jax.tree_util.tree_map(
+        functools.partial(_rows, robots=robots, robot=select), tree))
     if device_actions:
         limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype, shared)
         limits, dt, pos0, gen = sel((limits, dt, pos0, gen))
