@@ -589,7 +589,8 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
 }
 
 /* ranges._recovery_choice: 1 for lo, 2 for hi, 0 for a tie; plus 2 where the
- * chosen end is accepted by both sides at the lowest level, tol / 2. */
+ * chosen end is accepted by both sides at the lowest level, tol / 2 (a tie of
+ * such ends takes lo). */
 static int js_recovery_choice(const jaxsafe_prepared *p, double pos, double vel, double acc,
                               double lo, double hi) {
     double dt = p->dt, parts[3];
@@ -598,7 +599,8 @@ static int js_recovery_choice(const jaxsafe_prepared *p, double pos, double vel,
     double s_hi = js_max(js_residual_parts(&p->upper, dt, pos, vel, acc, hi, parts),
                          js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -hi, parts));
     int choice = s_lo < s_hi ? 1 : (s_hi < s_lo ? 2 : 0);
-    return choice + ((choice > 0 && js_min(s_lo, s_hi) <= 0.5 * JS_FEASIBILITY_TOL) ? 2 : 0);
+    if (js_min(s_lo, s_hi) > 0.5 * JS_FEASIBILITY_TOL) return choice;
+    return (choice == 0 ? 1 : choice) + 2;
 }
 
 /* ranges.safe_acceleration_range_with_status, one joint. */

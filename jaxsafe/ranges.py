@@ -365,7 +365,8 @@ def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
     """Which end a collapsed range takes: 1.0 for ``lo``, 2.0 for ``hi``,
     0.0 for a tie (then the rule of :class:`Status` without this choice);
     3.0 / 4.0 where that end is also accepted by both sides at the lowest
-    level, ``FEASIBILITY_TOL / 2`` (so at every level).
+    level, ``FEASIBILITY_TOL / 2`` (so at every level; a tie of such ends
+    gives 3.0).
 
     ``lo`` and ``hi`` are the two sides' ends (a flagged side's end is its
     strongest correction). Each is scored by the larger of the two sides'
@@ -389,9 +390,14 @@ def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
     # Plus 2 where the chosen end is accepted by both sides at the lowest
     # level, tol / 2 (then at every level; search._solve_elementwise): a
     # point of the safe range, so an EMPTY range that collapses to it is not
-    # empty (its status is OK).
+    # empty (its status is OK). A tie of accepted ends takes ``lo``: session
+    # 39's float32 shared-limits campaign collapsed ranges whose two ends
+    # (2 ulps apart, ``lo`` above ``hi``) both score 1.91e-6 against the
+    # level 3.8e-6, and reported them EMPTY because a tie was never marked
+    # (``tests/test_safety.py``).
     accepted = jnp.minimum(s_lo, s_hi) <= 0.5 * FEASIBILITY_TOL[np.dtype(lo.dtype)]
-    return (choice + jnp.where(accepted & (choice > 0), 2.0, 0.0)).astype(lo.dtype)
+    choice = jnp.where(accepted & (choice == 0.0), 1.0, choice)
+    return (choice + jnp.where(accepted, 2.0, 0.0)).astype(lo.dtype)
 
 
 @functools.cache  # one per chunk: a custom_vmap made once is traced once

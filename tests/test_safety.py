@@ -411,31 +411,41 @@ def test_float32_states_the_campaign_flagged_empty_have_a_range(unroll):
 # (pos, vel, acc, jerk min / max), dt and the state, reached by a bang-bang
 # policy riding near vel_min. float64 finds the range [14.109004, 14.123295]
 # there (both ends roots); float32's lower side returns its certificate
-# tail, 14.1230545, 2 ulps above the upper end 14.1230526. Cause: float32's
-# LIMIT_MARGIN (1.5e-5 of the span) raises the lower side's residual by that
-# much (its float32 values lie 1.52e-5 above float64's on a grid over the
-# range), and that residual falls only 9.5e-4 per rad/s^2 there, so its
-# root moves up by 0.016 rad/s^2, past the upper end: a range narrower than
-# the margin over the slope vanishes in float32. The collapsed range kept
-# every limit (no excess in the campaign). The flat layout flagged this chunk
-# too (1 robot-joint, against 4 joint-major). Not fixed.
+# tail, 14.1230545, 2 ulps above the upper end 14.1230526: float32's
+# LIMIT_MARGIN raises the lower side's residual by 1.52e-5 of the span, and
+# that residual falls only 9.5e-4 per rad/s^2 there, so its root moves past
+# the upper end. Both ends are accepted by both sides (each scores 1.91e-6,
+# against the lowest level tol / 2 = 3.8e-6), but they tie, and a tie was
+# never marked accepted, so the range was reported EMPTY (session 40 found
+# it; ranges._recovery_choice). The collapsed range kept every limit (no
+# excess in the campaign).
 SHARED_EMPTY_LIMITS = (-2.132795810699463, 2.6100058555603027, -1.4446468353271484,
                        1.1131880283355713, -19.739002227783203, 22.95355224609375,
                        -71.86012268066406, 99.0152816772461)
 SHARED_EMPTY_DT = 0.19653984904289246
 SHARED_EMPTY_STATE = (1.0356011390686035, -1.4039970636367798, -2.631497621536255)
+SHARED_EMPTY_FLOAT64_RANGE = (14.109004, 14.123295)  # rounded inward
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="float32's LIMIT_MARGIN moves the lower side's root 0.016 "
-                   "rad/s^2 up, past the upper end (session 39); float64 finds the range")
-def test_float32_finds_the_range_float64_finds_at_the_shared_limits_empty_state():
+@pytest.mark.parametrize("unroll", [False, True])
+def test_float32_collapses_the_shared_limits_empty_state_to_a_point_of_float64s_range(unroll):
+    """Status OK (the tie of two accepted ends is marked), and the point the
+    range collapses to lies inside the range float64 finds there, so it is a
+    safe setpoint by the float64 search's own standard; and both sides accept
+    it at the lowest level in float32 too."""
     limits = js.JointLimits(**{name: np.float32(v)
                                for name, v in zip(LIMIT_FIELDS, SHARED_EMPTY_LIMITS)})
+    dt = np.float32(SHARED_EMPTY_DT)
+    pos, vel, acc = map(np.float32, SHARED_EMPTY_STATE)
     lo, hi, status = (np.asarray(x) for x in js.safe_acceleration_range_with_status(
-        limits, np.float32(SHARED_EMPTY_DT), *map(np.float32, SHARED_EMPTY_STATE),
-        unroll=False))
+        limits, dt, pos, vel, acc, unroll=unroll))
     assert status == js.Status.OK and lo <= hi
+    assert SHARED_EMPTY_FLOAT64_RANGE[0] <= lo <= hi <= SHARED_EMPTY_FLOAT64_RANGE[1]
+    upper, lower = certificates.sides(limits, jnp.float32(dt), jnp.float32)
+    level = 0.5 * js.tolerances.FEASIBILITY_TOL[np.dtype(np.float32)]
+    for x in (lo, hi):
+        assert float(certificates.residual(upper, dt, pos, vel, acc, x)) <= level
+        assert float(certificates.residual(lower, dt, -pos, -vel, -acc, -x)) <= level
 
 
 # Session 37: the float32 GPU campaign's last EMPTY step (replay 0:25465, joint
@@ -451,12 +461,14 @@ GPU_EMPTY_STATE = (-0.03591778874397278, -1.3922024965286255, -7.462191104888916
 GPU_EMPTY_ENDS = (19.7846012, 19.7845955)  # (lo, hi): lo > hi
 
 
-@pytest.mark.parametrize("ends,accepted", [(GPU_EMPTY_ENDS, True), ((19.80, 19.70), False)])
+@pytest.mark.parametrize("ends,accepted", [(GPU_EMPTY_ENDS, True), ((19.80, 19.70), False),
+                                           ((GPU_EMPTY_ENDS[0],) * 2, True)])  # a tie
 def test_a_collapsed_range_whose_end_both_sides_accept_is_marked_so(ends, accepted):
     """ranges._recovery_choice adds 2 where the chosen end is accepted by
     both sides at the lowest level (tol / 2); then an EMPTY range is not reported
-    (its collapse point is safe). Ends outside both sides' accepted sets
-    (above the upper end, below the lower end) are not marked."""
+    (its collapse point is safe). A tie of accepted ends is marked too, as lo.
+    Ends outside both sides' accepted sets (above the upper end, below the
+    lower end) are not marked."""
     limits = js.JointLimits(**{k: np.float32(v) for k, v in zip(LIMIT_FIELDS, GPU_EMPTY_LIMITS)})
     dt = jnp.float32(GPU_EMPTY_DT)
     pos, vel, acc = (jnp.float32(v) for v in GPU_EMPTY_STATE)
