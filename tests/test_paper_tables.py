@@ -42,3 +42,17 @@ def test_runs_file_names_the_line_of_a_missing_run(tmp_path):
         read_runs_file(listed)
     listed.write_text("benchmarks/results/gpu_runs/vm20_safe  # a row\n")
     assert read_runs_file(listed) == [ROOT / "benchmarks/results/gpu_runs/vm20_safe"]
+
+
+def test_profile_subtracts_nested_thunks_from_their_parent():
+    """benchmarks/profile_range.py: a while thunk spanning two kernels keeps
+    only its own time; events that follow one another keep theirs."""
+    from profile_range import _self_times
+
+    events = [(0, 100, "while"), (10, 30, "body_a"), (40, 90, "body_b"), (100, 120, "next"),
+              (130, 150, "last")]
+    assert sorted(_self_times(events)) == sorted(
+        [("while", 30), ("body_a", 20), ("body_b", 50), ("next", 20), ("last", 20)])
+    # nested two deep: the middle event loses its child, the outer its middle
+    deep = [(0, 100, "outer"), (10, 60, "middle"), (20, 30, "inner")]
+    assert sorted(_self_times(deep)) == [("inner", 10), ("middle", 40), ("outer", 50)]
