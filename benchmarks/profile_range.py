@@ -122,7 +122,8 @@ def main(argv=None) -> int:
         parser.error("--batch, --calls and --top must be >= 1")
     rows, wall, total, process = profile(args.freq, getattr(np, args.dtype), args.batch,
                                          args.calls)
-    lines = [f"# Kernel CPU time of the range, {args.batch} x 7 {args.dtype} at {args.freq:g} Hz",
+    lines = [f"# Time per XLA thunk of one range call, {args.batch} x 7 {args.dtype} "
+             f"at {args.freq:g} Hz",
              "", f"Machine: {machine()}", "",
              f"Wall time {wall:.0f} us per call under the profiler; the thunks' times "
              f"add up to {total:.0f} us over {len(rows)} distinct thunks; process CPU time "
