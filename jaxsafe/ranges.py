@@ -395,9 +395,11 @@ def _recovery_choice(upper: Side, lower: Side, dt, pos, vel, acc, lo, hi):
     # (2 ulps apart, ``lo`` above ``hi``) both score 1.91e-6 against the
     # level 3.8e-6, and reported them EMPTY because a tie was never marked
     # (``tests/test_safety.py``).
-    accepted = jnp.minimum(s_lo, s_hi) <= 0.5 * FEASIBILITY_TOL[np.dtype(lo.dtype)]
-    choice = jnp.where(accepted & (choice == 0.0), 1.0, choice)
-    return (choice + jnp.where(accepted, 2.0, 0.0)).astype(lo.dtype)
+    # Both scores compared (a NaN score is never accepted, nor a tie with it).
+    level = 0.5 * FEASIBILITY_TOL[np.dtype(lo.dtype)]
+    choice = jnp.where((choice == 0.0) & (s_lo <= level) & (s_hi <= level), 1.0, choice)
+    accepted = jnp.minimum(s_lo, s_hi) <= level
+    return (choice + jnp.where(accepted & (choice > 0), 2.0, 0.0)).astype(lo.dtype)
 
 
 @functools.cache  # one per chunk: a custom_vmap made once is traced once

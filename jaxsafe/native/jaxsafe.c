@@ -700,9 +700,10 @@ static int js_recovery_choice(const jaxsafe_prepared *p, double pos, double vel,
                          js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -lo, parts));
     double s_hi = js_max(js_residual_parts(&p->upper, dt, pos, vel, acc, hi, parts),
                          js_residual_parts(&p->lower, dt, -pos, -vel, -acc, -hi, parts));
+    double level = 0.5 * JS_FEASIBILITY_TOL;
     int choice = s_lo < s_hi ? 1 : (s_hi < s_lo ? 2 : 0);
-    if (js_min(s_lo, s_hi) > 0.5 * JS_FEASIBILITY_TOL) return choice;
-    return (choice == 0 ? 1 : choice) + 2;
+    if (choice == 0 && s_lo <= level && s_hi <= level) choice = 1; /* false for a NaN */
+    return choice + ((choice > 0 && js_min(s_lo, s_hi) <= level) ? 2 : 0);
 }
 
 /* ranges.safe_acceleration_range_with_status, one joint. */
