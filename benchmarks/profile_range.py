@@ -1,6 +1,7 @@
 """Where the range's time goes on XLA:CPU: time per kernel (thunk) of one call.
 
-``python benchmarks/profile_range.py [--freq 4] [--dtype float32] [--batch 4096]``
+``python benchmarks/profile_range.py [--freq 4] [--dtype float32] [--batch 4096]
+[--calls 50] [--top 30] [--tag cpu]``
 
 The jitted range on ``--batch`` x 7 reachable iiwa states
 (``throughput.reachable_states``) is compiled ahead, run a few times, then
@@ -8,12 +9,14 @@ The jitted range on ``--batch`` x 7 reachable iiwa states
 on the runtime's threads are summed, less the events nested in them (a
 ``while`` spans its body's kernels), and divided by the calls; each is
 named with the JAX op that XLA's metadata gives for it in the compiled
-program. A kernel's event spans its parallel partitions (the process's CPU
-time, also given, says how many cores were busy), and the thunks run one
-after another here, so the times add up to about the wall time per call,
-also given. A tool for finding what to speed up, not a speed claim: the
-wall time under the profiler is a little above ``benchmarks/throughput.py``'s.
-Writes
+program: the op of the fusion's root instruction, so a fused solve shows
+as the ``stack`` of :func:`jaxsafe.search._one_kernel` (a first pass) or
+the ``slice`` of a switch branch (a gathered solve). A kernel's event spans
+its parallel partitions (the process's CPU time, also given, says how many
+cores were busy), and the thunks run mostly one after another here: their
+times add up to about the wall time per call, also given. A tool for
+finding what to speed up, not a speed claim: the wall time under the
+profiler is a little above ``benchmarks/throughput.py``'s. Writes
 ``benchmarks/results/profile_range_<tag>.md``.
 """
 
@@ -59,13 +62,14 @@ def _self_times(events):
     """``(name, self time)`` of each ``(start, end, name)`` event of one
     thread: its duration less that of the events nested in it (a ``while``
     or ``conditional`` thunk spans the kernels of its body), so that no
-    kernel's time is counted twice."""
+    kernel's time is counted twice. An event that overlaps the next without
+    containing it (not seen in XLA's traces) loses only the overlap."""
     out, stack = [], []  # stack: [end, name, self time] of the open events
     for start, end, name in sorted(events, key=lambda e: (e[0], -e[1])):
         while stack and stack[-1][0] <= start:
             out.append(tuple(stack.pop()[1:]))
         if stack:
-            stack[-1][2] -= end - start
+            stack[-1][2] -= min(end, stack[-1][0]) - start
         stack.append([end, name, end - start])
     out += [tuple(e[1:]) for e in reversed(stack)]
     return out

@@ -56,3 +56,6 @@ def test_profile_subtracts_nested_thunks_from_their_parent():
     # nested two deep: the middle event loses its child, the outer its middle
     deep = [(0, 100, "outer"), (10, 60, "middle"), (20, 30, "inner")]
     assert sorted(_self_times(deep)) == [("inner", 10), ("middle", 40), ("outer", 50)]
+    # a child starting with its parent; a partial overlap costs only the overlap
+    assert sorted(_self_times([(0, 50, "p"), (0, 20, "c")])) == [("c", 20), ("p", 30)]
+    assert sorted(_self_times([(0, 50, "a"), (40, 70, "b")])) == [("a", 40), ("b", 30)]

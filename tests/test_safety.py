@@ -425,6 +425,7 @@ SHARED_EMPTY_LIMITS = (-2.132795810699463, 2.6100058555603027, -1.44464683532714
 SHARED_EMPTY_DT = 0.19653984904289246
 SHARED_EMPTY_STATE = (1.0356011390686035, -1.4039970636367798, -2.631497621536255)
 SHARED_EMPTY_FLOAT64_RANGE = (14.109004, 14.123295)  # rounded inward
+SHARED_EMPTY_SIDE_ENDS = (14.1230545, 14.1230526)  # float32: the lower side's, the upper's
 
 
 @pytest.mark.parametrize("unroll", [False, True])
@@ -439,11 +440,13 @@ def test_float32_collapses_the_shared_limits_empty_state_to_a_point_of_float64s_
     pos, vel, acc = map(np.float32, SHARED_EMPTY_STATE)
     lo, hi, status = (np.asarray(x) for x in js.safe_acceleration_range_with_status(
         limits, dt, pos, vel, acc, unroll=unroll))
-    assert status == js.Status.OK and lo <= hi
-    assert SHARED_EMPTY_FLOAT64_RANGE[0] <= lo <= hi <= SHARED_EMPTY_FLOAT64_RANGE[1]
+    assert status == js.Status.OK and lo == hi  # collapsed to one point
+    assert SHARED_EMPTY_FLOAT64_RANGE[0] <= lo <= SHARED_EMPTY_FLOAT64_RANGE[1]
+    # The premise: both sides' own ends (the collapse point among them) are
+    # accepted by both sides at the lowest level.
     upper, lower = certificates.sides(limits, jnp.float32(dt), jnp.float32)
     level = 0.5 * js.tolerances.FEASIBILITY_TOL[np.dtype(np.float32)]
-    for x in (lo, hi):
+    for x in (*map(np.float32, SHARED_EMPTY_SIDE_ENDS), lo):
         assert float(certificates.residual(upper, dt, pos, vel, acc, x)) <= level
         assert float(certificates.residual(lower, dt, -pos, -vel, -acc, -x)) <= level
 
