@@ -97,19 +97,25 @@ def profile(freq: float, dtype, batch: int, calls: int):
         process = (after.user - times.user + after.system - times.system) / calls
         jax.profiler.stop_trace()
         path = next(pathlib.Path(trace_dir).rglob("*.xplane.pb"))
-        data = jax.profiler.ProfileData.from_file(str(path))
-    cpu, count = collections.Counter(), collections.Counter()
+        spent, count = _thunk_times(jax.profiler.ProfileData.from_file(str(path)))
+    rows = [(name, t / calls / 1e3, count[name] / calls, ops.get(name.split(".clone")[0], "?"))
+            for name, t in spent.most_common()]
+    return rows, wall * 1e6, sum(spent.values()) / calls / 1e3, process * 1e6
+
+
+def _thunk_times(data) -> tuple[collections.Counter, collections.Counter]:
+    """``(ns, events)`` per thunk name over the worker threads of a trace
+    (``jax.profiler.ProfileData``), each event's nested events subtracted."""
+    spent, count = collections.Counter(), collections.Counter()
     for plane in data.planes:
         for line in plane.lines:
             if line.name.startswith(WORKER_THREAD):
                 events = [(e.start_ns, e.end_ns, e.name) for e in line.events
                           if not e.name.startswith(RUNTIME_EVENTS)]
                 for name, self_ns in _self_times(events):
-                    cpu[name] += self_ns
+                    spent[name] += self_ns
                     count[name] += 1
-    rows = [(name, t / calls / 1e3, count[name] / calls, ops.get(name.split(".clone")[0], "?"))
-            for name, t in cpu.most_common()]
-    return rows, wall * 1e6, sum(cpu.values()) / calls / 1e3, process * 1e6
+    return spent, count
 
 
 def main(argv=None) -> int:
