@@ -83,10 +83,14 @@ def _constants() -> str:
     from jaxsafe import certificates, search, tolerances
 
     tol = tolerances.FEASIBILITY_TOL[np.dtype(np.float64)]
+    f64 = np.dtype(np.float64)
+    if search.ROOT_WEIGHTS[f64] != "anderson_bjorck":  # the rule js_solve implements
+        raise ValueError(f"the C template weighs kept ends as Anderson-Bjorck, but "
+                         f"search.ROOT_WEIGHTS[float64] is {search.ROOT_WEIGHTS[f64]!r}")
     return "\n".join([
         "/* Solver constants of jaxsafe/{search,certificates,tolerances}.py (float64),\n"
         " * see the comments there. */",
-        f"#define JS_SOLVER_ITERATIONS {int(search.DEFAULT_SOLVER.iterations)}",
+        f"#define JS_SOLVER_ITERATIONS {int(search.DEFAULT_ITERATIONS[f64])}",
         f"#define JS_BRAKE_SCALE_ITERATIONS {int(certificates.BRAKE_SCALE_ITERATIONS)}",
         f"#define JS_FEASIBILITY_TOL {float(tol)!r}",
         f"#define JS_SEARCH_MARGIN {float(tolerances.SEARCH_MARGIN)!r}",

@@ -346,7 +346,7 @@ def residual_parts(side: Side, dt, pos, vel, acc, x):
     each minus its limit over the span; -1 for the position parts of a
     continuous joint. Each part is smooth where its certificate's step counts
     do not change; their maximum, the residual, has a kink wherever the
-    largest part changes (:func:`jaxsafe.search._illinois_on_parts` says why that matters).
+    largest part changes (:func:`jaxsafe.search._regula_falsi_on_parts` says why that matters).
     """
     ext = interval_extrema(pos, vel, acc, x, dt)
     pos1, vel1 = step(pos, vel, acc, x, dt)

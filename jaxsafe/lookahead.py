@@ -75,7 +75,7 @@ def _bracket(g, xl, gl, xh, gh, iterations: int, unroll: bool):
     """Accepted end of ``[xl, xh]`` after ``iterations`` bracketing steps.
 
     (The base range's search until session 24; its residual has one part,
-    so the base range's :func:`jaxsafe.search._illinois_on_parts` would not
+    so the base range's :func:`jaxsafe.search._regula_falsi_on_parts` would not
     help it.)
 
     ``g`` is accepted where ``<= 0``; the invariant ``gl <= 0 < gh`` (values of

@@ -3,7 +3,7 @@
 The residual (:func:`jaxsafe.certificates.residual`) rises with ``x`` on almost
 every state; the largest accepted
 ``x`` inside the jerk and acceleration bounds is found by a bracketing root
-finder (:func:`_illinois_on_parts`) that only ever returns an accepted point,
+finder (:func:`_regula_falsi_on_parts`) that only ever returns an accepted point,
 so the guarantee does not depend on convergence (convergence only affects how
 tight the range is). Where the residual is not monotone (a step count of a
 certificate changes and its peak drops), the root found can lie above a
@@ -54,7 +54,7 @@ from jaxsafe.tolerances import (
 from jaxsafe.xla_flags import fusion_emitters_off
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
-           "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS",
+           "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS", "DEFAULT_ITERATIONS", "ROOT_WEIGHTS",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
            "gathered", "flattened_batch", "flattening_rule"]
 
@@ -71,7 +71,8 @@ class Solver(NamedTuple):
     ``jax.jit``: another setting is another program, never a stale trace.
 
     Fields (the measurements behind each default are in the comments below):
-      iterations: root-finder iterations (Illinois steps), an int >= 0.
+      iterations: root-finder iterations, an int >= 0, or ``None`` (the
+        default): :data:`DEFAULT_ITERATIONS` for the state's dtype.
       unroll: the iterations unrolled (``True``), as a loop (``False``), a
         loop of ``k`` iterations per trip (an int ``k >= 2``), or ``None``
         (the default): unrolled where XLA:CPU's fusion emitters are off
@@ -100,24 +101,11 @@ class Solver(NamedTuple):
         within that of the root).
     """
 
-    # Iterations of the root finder (:func:`_illinois_on_parts`: Illinois steps on
+    # Iterations of the root finder (:func:`_regula_falsi_on_parts`: steps on
     # the residual's part that is largest at the rejected end) inside [start,
-    # closed-form cap]. Enough that every end the solve calls a root is one, and
-    # the implicit-function gradient of _upper_end_jvp is the derivative of the
-    # returned point: benchmarks/solver_convergence.py (53 760 ends per
-    # frequency, against 40 iterations of the same search) finds, at 14, no end
-    # short of the root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and
-    # 240 Hz (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more
-    # than 1e-12 and 1 by more than 1e-9. The search before session 24
-    # alternated a bisection with an Illinois step on the whole residual: it
-    # needed 24 iterations, and still left 3 / 20 ends at 1 / 2.5 Hz more than
-    # 1e-12 short (results/solver_convergence_cpu.md at 430b3c4). Throughput
-    # (benchmarks/solver_variants.py, 4096 x 7 at 4 Hz, 2-core CPU, session 24,
-    # two rounds alternating with the search of then; results/
-    # solver_variants_cpu_s24.md and _s24_before.md): 14 of these iterations ran
-    # 1.03x to 1.28x (float32) and 1.17x to 1.31x (float64) as fast as its 24,
-    # and compiled in 17 to 18 s against 28 to 29 s.
-    iterations: int = 14
+    # closed-form cap]; None (the default): DEFAULT_ITERATIONS for the
+    # state's dtype, whose comment gives the measurements.
+    iterations: int | None = None
 
     # The iterations are unrolled, so that XLA can fuse each side's whole solve
     # (closed-form cap, residuals, bracketing) into one elementwise kernel with no
@@ -240,6 +228,39 @@ COMPACT_FRACTIONS = (1 / 32, 1 / 8, 1 / 4)
 COMPACT_FRACTIONS_KERNEL = (1 / 32, 1 / 16, 1 / 8, 1 / 4)
 DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its own
 
+# Root-finder iterations per state dtype where Solver.iterations is None, and
+# how an end kept twice in a row is weighted (ROOT_WEIGHTS,
+# :func:`_regula_falsi_on_parts`). Enough that every end the solve calls a
+# root is one, and the implicit-function gradient of _upper_end_jvp is the
+# derivative of the returned point. benchmarks/solver_convergence.py (53 760
+# float64 ends per frequency of iiwa rollouts, against 40 Illinois steps):
+# - float64, Illinois (halving), until session 40: at 14, no end short of the
+#   root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and 240 Hz
+#   (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more than
+#   1e-12 and 1 by more than 1e-9.
+# - float64, Anderson-Bjorck, since session 41: at 10, none short by more
+#   than 1e-12 of the span at those frequencies (largest shortfall 4.1e-11
+#   rad/s^2, at 20 Hz); at 9, 1 / 0 / 7 / 0 / 0 ends at 1 / 2.5 / 4 / 10 /
+#   20 Hz by more than 1e-12 (results/solver_convergence_cpu_s41.md). The
+#   range on 4096 x 7 float64 states at 4 Hz ran 1.11x as fast as with 14
+#   Illinois steps, 1.04x at 20 Hz (one process, interleaved, 2-core AMD
+#   EPYC, session 40). Weighting the kept end by min(factor, 1/2) instead
+#   left 7 / 132 ends at 4 Hz short by 1e-9 / 1e-12 at 10 (session 41).
+# - float32 keeps Illinois: its residual's rounding makes the Anderson-Bjorck
+#   factor noisy near the root. On float32 casts of the same states (shortfall
+#   relative to max(|end|, 1) against 40 Illinois steps), 14 Illinois steps
+#   left 3 / 6 / 52 ends more than 1e-6 short at 1 / 4 / 20 Hz (largest 4.7e-5
+#   at 4 Hz); 12 Anderson-Bjorck steps 3 / 8 / 125 (largest 2.5e-4 at 20 Hz),
+#   10 of them 7 / 40 / 336 (session 41).
+# The search before session 24 alternated a bisection with an Illinois step
+# on the whole residual: it needed 24 iterations, and still left 3 / 20 ends
+# at 1 / 2.5 Hz more than 1e-12 short (results/solver_convergence_cpu.md at
+# 430b3c4); 14 Illinois steps ran 1.03x to 1.28x (float32) and 1.17x to 1.31x
+# (float64) as fast as its 24 (benchmarks/solver_variants.py, 4096 x 7 at
+# 4 Hz, session 24).
+DEFAULT_ITERATIONS = {np.dtype(np.float32): 14, np.dtype(np.float64): 10}
+ROOT_WEIGHTS = {np.dtype(np.float32): "illinois", np.dtype(np.float64): "anderson_bjorck"}
+
 
 def check_solver(solver) -> Solver:
     """``solver`` validated eagerly (``ValueError`` naming the field)."""
@@ -249,8 +270,9 @@ def check_solver(solver) -> Solver:
     def is_int(v):
         return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
-    if not (is_int(solver.iterations) and solver.iterations >= 0):
-        raise ValueError(f"solver.iterations must be an int >= 0, got {solver.iterations!r}")
+    if not (solver.iterations is None or (is_int(solver.iterations) and solver.iterations >= 0)):
+        raise ValueError(
+            f"solver.iterations must be an int >= 0 or None, got {solver.iterations!r}")
     if not (solver.unroll is None or isinstance(solver.unroll, (bool, np.bool_))
             or (is_int(solver.unroll) and solver.unroll >= 1)):
         raise ValueError(
@@ -269,7 +291,8 @@ def check_solver(solver) -> Solver:
     else:
         unroll = bool(unroll)
     closed_form = None if solver.closed_form is None else bool(solver.closed_form)
-    return Solver(int(solver.iterations), unroll, solver.kernel, bool(solver.compact),
+    iterations = None if solver.iterations is None else int(solver.iterations)
+    return Solver(iterations, unroll, solver.kernel, bool(solver.compact),
                   int(solver.chunk), closed_form)
 
 
@@ -390,8 +413,21 @@ def _plain_jvp(solver: Solver, primals, tangents):
     return jax.jvp(lambda *a: _solve_elementwise(*a, solver=solver), primals, tangents)
 
 
-def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: bool):
-    """Accepted end of ``[xl, xh]`` after ``iterations`` Illinois steps.
+def _anderson_bjorck_factor(g_new, g_old):
+    """Anderson-Bjorck's weight ``1 - g_new / g_old`` for the end kept twice
+    in a row, where it lies in (0, 1) (``g_new`` and ``g_old``: the values at
+    the new point and at the end it replaces, of one sign), else 0.5 (the
+    Illinois halving). Both branches are finite for every input, so neither
+    puts a NaN into values or second-order derivatives."""
+    usable = jnp.isfinite(g_new) & jnp.isfinite(g_old) & (g_old != 0)
+    ratio = jnp.where(usable, g_new, 0.0) / jnp.where(usable, g_old, 1.0)
+    m = 1.0 - ratio
+    return jnp.where(usable & (m > 0) & (m < 1), m, 0.5)
+
+
+def _regula_falsi_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: bool,
+                           weights: str):
+    """Accepted end of ``[xl, xh]`` after ``iterations`` regula falsi steps.
 
     ``parts(x)`` returns the residual's parts minus the target; their maximum
     ``g(x)`` is accepted where ``<= 0``. ``cl`` holds the parts at ``xl``,
@@ -404,9 +440,13 @@ def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: boo
     where the maximum has a kink between the ends: a flat interval peak
     dominating at ``xl`` and a steep certificate peak at ``xh``, where a
     secant through the maximum itself crawls along the flat part.
-    Illinois: an end kept twice in a row has its values halved. A secant that
-    is not finite (an infinite certificate peak at ``xh``) falls back to the
-    midpoint. The secant takes an end's value as at least
+
+    An end kept twice in a row has its values weighted: halved
+    (``weights="illinois"``) or scaled by :func:`_anderson_bjorck_factor` of
+    the other end's new and old values (``"anderson_bjorck"``: that part's
+    at ``xl``, ``g`` at ``xh``). :data:`ROOT_WEIGHTS` picks one per dtype.
+    A secant that is not finite (an infinite certificate peak at ``xh``)
+    falls back to the midpoint. The secant takes an end's value as at least
     ``RESIDUAL_RESOLUTION`` away from zero: a value within the residual's
     rounding of zero says only that the root is within the residual's
     resolution of that end, and a secant through it moves less than that,
@@ -415,25 +455,37 @@ def _illinois_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll: boo
     the other end (session 36: float32 campaign states whose end came out
     at the certificate tail, 9.5 rad/s^2 short, and the range empty).
     """
+    if weights not in ("illinois", "anderson_bjorck"):
+        raise ValueError(f"weights must be 'illinois' or 'anderson_bjorck', got {weights!r}")
     resolution = RESIDUAL_RESOLUTION[np.dtype(jnp.result_type(xl))]
 
     def body(_, carry):
         xl, cl, xh, gh, part, last = carry  # invariant: max(cl) <= 0 < gh
-        low = jnp.where(part == 0, cl[0], jnp.where(part == 1, cl[1], cl[2]))
+        low = _part(cl, part)
         g_h, g_l = jnp.maximum(gh, resolution), jnp.minimum(low, -resolution)
         secant = xh - g_h * (xh - xl) / (g_h - g_l)
         x = jnp.clip(jnp.where(jnp.isfinite(secant), secant, 0.5 * (xl + xh)), xl, xh)
         cx = parts(x)
         gx = largest(cx)
         ok = gx <= 0
-        halve_l = ~ok & (last == -1)  # xl kept twice
-        cl = tuple(jnp.where(ok, c, jnp.where(halve_l, v / 2.0, v)) for c, v in zip(cx, cl))
-        gh = jnp.where(ok, jnp.where(last == 1, gh / 2.0, gh), gx)
+        if weights == "illinois":
+            m_h = m_l = 0.5
+        else:  # xh kept twice: the part's new and old values at xl; xl: g's at xh
+            m_h = _anderson_bjorck_factor(_part(cx, part), low)
+            m_l = _anderson_bjorck_factor(gx, gh)
+        weigh_l = ~ok & (last == -1)  # xl kept twice
+        cl = tuple(jnp.where(ok, c, jnp.where(weigh_l, v * m_l, v)) for c, v in zip(cx, cl))
+        gh = jnp.where(ok, jnp.where(last == 1, gh * m_h, gh), gx)
         return (jnp.where(ok, x, xl), cl, jnp.where(ok, xh, x), gh,
                 jnp.where(ok, part, first_largest(cx)), jnp.where(ok, 1, -1).astype(jnp.int32))
 
     carry = (xl, tuple(cl), xh, gh, part, jnp.zeros(jnp.shape(xl), jnp.int32))
     return jax.lax.fori_loop(0, iterations, body, carry, unroll=unroll)[0]
+
+
+def _part(values, part):
+    """``values[part]`` elementwise, for the three residual parts."""
+    return jnp.where(part == 0, values[0], jnp.where(part == 1, values[1], values[2]))
 
 
 def _roots(bracket, solver: Solver):
@@ -444,7 +496,10 @@ def _roots(bracket, solver: Solver):
     def g_parts(x):  # returned by the search where their maximum is <= 0
         return tuple(p - target for p in residual_parts(side, dt, pos, vel, acc, x))
 
-    return _illinois_on_parts(g_parts, xl, cl, xh, gh, part, solver.iterations, solver.unroll)
+    dtype = np.dtype(jnp.result_type(xl))
+    iterations = DEFAULT_ITERATIONS[dtype] if solver.iterations is None else solver.iterations
+    return _regula_falsi_on_parts(g_parts, xl, cl, xh, gh, part, iterations, solver.unroll,
+                                  ROOT_WEIGHTS[dtype])
 
 
 def _one_kernel(x):

@@ -87,7 +87,7 @@ CLOSED_FORM_RTOL = {np.dtype(np.float32): 64 * float(np.finfo(np.float32).eps),
 # float64 the floor is about 1e-14 rad/s^2 on the iiwa.
 CLOSED_FORM_ULPS = 4.0
 
-# The root finder's secant (jaxsafe.search._illinois_on_parts) takes each
+# The root finder's secant (jaxsafe.search._regula_falsi_on_parts) takes each
 # end's residual as at least this far from zero: one ulp of the residual's
 # parts, which are differences of peaks and limits over a span (magnitude
 # about 1 or less), so a value nearer zero is rounding. Without it, an end

@@ -13,7 +13,7 @@
 
 /* Solver constants of jaxsafe/{search,certificates,tolerances}.py (float64),
  * see the comments there. */
-#define JS_SOLVER_ITERATIONS 14
+#define JS_SOLVER_ITERATIONS 10
 #define JS_BRAKE_SCALE_ITERATIONS 40
 #define JS_FEASIBILITY_TOL 1.4210854715202004e-14
 #define JS_SEARCH_MARGIN 0.25
@@ -577,6 +577,13 @@ static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, 
     return p_peak <= s->p_lim - JS_CLEAR_MARGIN * s->p_scale;
 }
 
+/* search._anderson_bjorck_factor: the weight of an end kept twice in a row. */
+static inline double js_ab_factor(double g_new, double g_old) {
+    if (!(isfinite(g_new) && isfinite(g_old) && g_old != 0)) return 0.5;
+    double m = 1.0 - g_new / g_old;
+    return (m > 0 && m < 1) ? m : 0.5;
+}
+
 /* The bracketing loop stops once the bracket is this narrow relative to its
  * accepted end: a tenth of the 1e-12 relative agreement with the JAX path
  * that tests/test_native.py checks. Its effect on time is measured by
@@ -629,7 +636,7 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     double target = level - JS_SEARCH_MARGIN * tol;
     double g_cap = r_cap - target;
     if (g_cap <= 0) return cap;
-    /* search._illinois_on_parts, from the certificate tail where it is
+    /* search._regula_falsi_on_parts, from the certificate tail where it is
      * accepted (search.solve says why). An accepted start above the target
      * is itself the end (cases 3, 4). */
     int from_tail = (r_tail <= level) && (tail > bottom) && (tail < cap);
@@ -638,26 +645,27 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
     if (g0 > 0) return x0;
     /* cl: the parts minus the target at xl. Where the lazy residual skipped
      * the position parts there, they are evaluated once a position part is
-     * the largest at xh, and halved as often as the Illinois rule halved the
-     * velocity part (halving is exact), so every step is the JAX path's. */
+     * the largest at xh and scaled by each factor the velocity part was
+     * scaled by since, in turn (factors_l), so every step is the JAX path's. */
     double xl = x0, xh = cap, gh = g_cap, cl[3];
     for (int i = 0; i < 3; ++i) {
         cl[i] = (from_tail ? p_tail[i] : p_bot[i]) - target;
         p_cap[i] -= target;
     }
     int part = js_first_largest(p_cap);
-    int known_l = from_tail ? known_tail : known_bot, halvings_l = 0, last = 0;
+    int known_l = from_tail ? known_tail : known_bot, n_factors_l = 0, last = 0;
+    double factors_l[JS_SOLVER_ITERATIONS + 1];
     for (int k = 0; k < JS_SOLVER_ITERATIONS; ++k) {
         if (part > 0 && !known_l) {
             js_residual_parts(s, dt, pos, vel, acc, xl, cl);
             for (int i = 0; i < 3; ++i) {
                 cl[i] -= target;
-                for (int h = 0; h < halvings_l; ++h) cl[i] = cl[i] / 2.0;
+                for (int h = 0; h < n_factors_l; ++h) cl[i] = cl[i] * factors_l[h];
             }
             known_l = 1;
         }
         /* Regula falsi on the part largest at xh, each end's value at least
-         * the residual's resolution from zero (search._illinois_on_parts). */
+         * the residual's resolution from zero (search._regula_falsi_on_parts). */
         double g_h = js_max(gh, JS_RESIDUAL_RESOLUTION);
         double g_l = js_min(cl[part], -JS_RESIDUAL_RESOLUTION);
         double secant = xh - g_h * (xh - xl) / (g_h - g_l);
@@ -667,16 +675,24 @@ static double js_solve(const jaxsafe_side *s, double dt, double pos, double vel,
         for (int i = 0; i < 3; ++i) cx[i] -= target;
         gx -= target;
         if (gx <= 0) {
-            if (last == 1) gh = gh / 2.0; /* Illinois: xh kept twice */
+            if (last == 1) { /* xh kept twice: the part's new and old values at xl */
+                if (part > 0 && !known_x) {
+                    js_residual_parts(s, dt, pos, vel, acc, x, cx);
+                    for (int i = 0; i < 3; ++i) cx[i] -= target;
+                    known_x = 1;
+                }
+                gh = gh * js_ab_factor(cx[part], cl[part]);
+            }
             for (int i = 0; i < 3; ++i) cl[i] = cx[i];
             xl = x;
             known_l = known_x;
-            halvings_l = 0;
+            n_factors_l = 0;
             last = 1;
         } else {
-            if (last == -1) { /* xl kept twice */
-                for (int i = 0; i < 3; ++i) cl[i] = cl[i] / 2.0;
-                ++halvings_l;
+            if (last == -1) { /* xl kept twice: g's new and old values at xh */
+                double m = js_ab_factor(gx, gh);
+                for (int i = 0; i < 3; ++i) cl[i] = cl[i] * m;
+                factors_l[n_factors_l++] = m;
             }
             xh = x;
             gh = gx;
