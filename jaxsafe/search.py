@@ -55,6 +55,7 @@ from jaxsafe.xla_flags import fusion_emitters_off
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
            "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS", "DEFAULT_ITERATIONS", "ROOT_WEIGHTS",
+           "WEIGHTS",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
            "gathered", "flattened_batch", "flattening_rule"]
 
@@ -99,6 +100,10 @@ class Solver(NamedTuple):
         kernel).
         Ends within ``CLOSED_FORM_RTOL`` of each other either way (both are
         within that of the root).
+      weights: how the root finder weighs an end kept twice in a row
+        (:func:`_regula_falsi_on_parts`): ``"illinois"``,
+        ``"anderson_bjorck"``, or ``None`` (the default):
+        :data:`ROOT_WEIGHTS` for the state's dtype.
     """
 
     # Iterations of the root finder (:func:`_regula_falsi_on_parts`: steps on
@@ -189,7 +194,12 @@ class Solver(NamedTuple):
     # (:func:`_passes`).
     closed_form: bool | None = None
 
+    # None: ROOT_WEIGHTS for the state's dtype (its comment and
+    # DEFAULT_ITERATIONS' give the measurements).
+    weights: str | None = None
 
+
+WEIGHTS = ("illinois", "anderson_bjorck")  # the values of Solver.weights besides None
 KERNELS = ("auto", "xla", "pallas", "interpret")  # the values of Solver.kernel
 PALLAS_KERNELS = ("pallas", "interpret")  # the values that run the Pallas kernels
 
@@ -291,9 +301,12 @@ def check_solver(solver) -> Solver:
     else:
         unroll = bool(unroll)
     closed_form = None if solver.closed_form is None else bool(solver.closed_form)
+    if not (solver.weights is None or solver.weights in WEIGHTS):
+        raise ValueError(f"solver.weights must be one of {WEIGHTS} or None, "
+                         f"got {solver.weights!r}")
     iterations = None if solver.iterations is None else int(solver.iterations)
     return Solver(iterations, unroll, solver.kernel, bool(solver.compact),
-                  int(solver.chunk), closed_form)
+                  int(solver.chunk), closed_form, solver.weights)
 
 
 def solver_of(solver, unroll) -> Solver:
@@ -455,8 +468,8 @@ def _regula_falsi_on_parts(parts, xl, cl, xh, gh, part, iterations: int, unroll:
     the other end (session 36: float32 campaign states whose end came out
     at the certificate tail, 9.5 rad/s^2 short, and the range empty).
     """
-    if weights not in ("illinois", "anderson_bjorck"):
-        raise ValueError(f"weights must be 'illinois' or 'anderson_bjorck', got {weights!r}")
+    if weights not in WEIGHTS:
+        raise ValueError(f"weights must be one of {WEIGHTS}, got {weights!r}")
     resolution = RESIDUAL_RESOLUTION[np.dtype(jnp.result_type(xl))]
 
     def body(_, carry):
@@ -498,8 +511,9 @@ def _roots(bracket, solver: Solver):
 
     dtype = np.dtype(jnp.result_type(xl))
     iterations = DEFAULT_ITERATIONS[dtype] if solver.iterations is None else solver.iterations
+    weights = ROOT_WEIGHTS[dtype] if solver.weights is None else solver.weights
     return _regula_falsi_on_parts(g_parts, xl, cl, xh, gh, part, iterations, solver.unroll,
-                                  ROOT_WEIGHTS[dtype])
+                                  weights)
 
 
 def _one_kernel(x):

@@ -130,12 +130,42 @@ def test_bad_input_raises_eagerly(kwargs, match):
     (js.Solver(compact=1), "solver.compact"),
     (js.Solver(chunk=0), "solver.chunk"),
     (js.Solver(closed_form=1), "solver.closed_form"),
+    (js.Solver(weights="secant"), "solver.weights"),
     ({"iterations": 14}, "solver must be a jaxsafe.Solver"),
 ])
 def test_bad_solver_settings_raise_eagerly(solver, match):
     with pytest.raises(ValueError, match=match):
         js.safe_acceleration_range(LIM, DT, np.zeros(7), np.zeros(7), np.zeros(7),
                                    solver=solver)
+
+
+def test_default_solver_takes_the_dtypes_iterations_and_weights():
+    """``Solver()`` (iterations and weights None) runs DEFAULT_ITERATIONS and
+    ROOT_WEIGHTS of the state's dtype: bitwise the explicit settings, float64
+    (Anderson-Bjorck, 10) and float32 (Illinois, 14), on 4 Hz rollout states
+    of the C path (no compile), rolled loop; and the weights matter: at 10
+    iterations Illinois gives other float64 ends on some of them."""
+    from jaxsafe import search
+
+    dt = 0.25
+    limits = js.JointLimits.iiwa7(dt)
+    states = _c_rollout_states(limits, dt, robots=8, steps=12, seed=5)
+
+    def ends(dtype, **settings):
+        solver = js.Solver(unroll=False, **settings)
+        lim = limits.astype(dtype)
+        out = js.safe_acceleration_range(lim, dtype(dt), *(np.asarray(x, dtype) for x in states),
+                                         solver=solver)
+        return np.stack([np.asarray(o) for o in out])
+
+    for dtype in (np.float64, np.float32):
+        d = np.dtype(dtype)
+        explicit = ends(dtype, iterations=search.DEFAULT_ITERATIONS[d],
+                        weights=search.ROOT_WEIGHTS[d])
+        np.testing.assert_array_equal(ends(dtype), explicit)
+    assert search.ROOT_WEIGHTS[np.dtype(np.float64)] == "anderson_bjorck"
+    illinois = ends(np.float64, iterations=10, weights="illinois")
+    assert (illinois != ends(np.float64)).any()
 
 
 @pytest.mark.parametrize("flags", ["", xla_flags.FLAG, "--xla_cpu_use_fusion_emitters=true"])
@@ -250,9 +280,11 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
 
 # The joint-major layout and the C path (jaxsafe.native) run the same
 # elementwise algorithm; their ends differ only by rounding, through the root
-# finder: at 14 iterations every float64 end lies within 3e-12 rad/s^2 of its
-# root (search.Solver.iterations' comment), so two ends of one root within
-# twice that, with room for the residual's own rounding.
+# finder: at its float64 default (10 Anderson-Bjorck steps) every float64 end
+# of 4 Hz rollouts, this test's frequency, lies within 1.3e-12 rad/s^2 of its
+# root (search.DEFAULT_ITERATIONS' comment; 3e-12 at every frequency for 14
+# Illinois steps before), so two ends of one root within twice that, with
+# room for the residual's own rounding.
 LAYOUT_ATOL = 1e-11  # rad/s^2
 
 

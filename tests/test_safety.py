@@ -316,34 +316,48 @@ NON_MONOTONE_STATE = (2.283528304559177, 0.63686315554948003, 0.9839300316301677
 SLIVER = (-1.7845, -1.7844)  # setpoints inside the range that the residual rejects
 
 
-def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on():
+@pytest.mark.parametrize("weights", ["illinois", None])
+def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on(weights):
     """Where the residual is not monotone the range can hold rejected setpoints;
     those must still be safe: the range lies inside the exact one (whose
     setpoints form an interval), and the sliver's setpoints and both ends lead
-    to states with status OK and non-empty ranges."""
+    to states with status OK and non-empty ranges.
+
+    The state was found with 14 Illinois steps (float64's root finder until
+    session 41), whose root lies above the sliver: the premise is checked
+    with that solver (``weights="illinois"``). The float64 default since
+    (Anderson-Bjorck weights, 10 steps) stops at a root below the sliver
+    here; its range is checked the same way, its ends only."""
     from jaxsafe import certificates, tolerances
 
     dt, j = 1.0, 0
     limits = js.JointLimits.iiwa7(dt)
     one = js.JointLimits(**{k: np.asarray(v)[j] for k, v in vars(limits).items()})
+    solver = js.Solver(iterations=None if weights is None else 14, weights=weights,
+                       unroll=False)
     p, v, a = (np.float64(x) for x in NON_MONOTONE_STATE)
     lo, hi, status = (float(x) for x in
-                      js.safe_acceleration_range_with_status(one, dt, p, v, a, unroll=False))
+                      js.safe_acceleration_range_with_status(one, dt, p, v, a, solver=solver))
     assert status == js.Status.OK
     upper, _ = certificates.sides(one, jnp.float64(dt), jnp.float64)
     level = 0.5 * tolerances.FEASIBILITY_TOL[np.dtype(np.float64)]
     r_sliver = [float(certificates.residual(upper, jnp.float64(dt), p, v, a, jnp.float64(x)))
                 for x in SLIVER]
-    # Premise: the sliver is rejected, and lies inside the range.
-    assert r_sliver[0] > level and lo < SLIVER[0] < SLIVER[1] < hi, (r_sliver, lo, hi)
+    # Premise: the sliver is rejected, and lies inside the Illinois range
+    # (above the default's).
+    assert r_sliver[0] > level, r_sliver
+    if weights == "illinois":
+        assert lo < SLIVER[0] < SLIVER[1] < hi, (lo, hi)
+    else:
+        assert lo < hi < SLIVER[0], (lo, hi)
     exact_lo, exact_hi = exact_range(joint_limits(limits, j), dt, p, v, a, tol=ORACLE_TOL)
     slack = 10 * ORACLE_TOL * float(one.acc_max - one.acc_min)  # outer-bound ends
     assert exact_lo - slack <= lo <= hi <= exact_hi + slack
-    a1 = np.array([lo, *SLIVER, hi])
+    a1 = np.array([lo, *SLIVER, hi] if weights == "illinois" else [lo, hi])
     p1, v1 = js.step(p, v, a, a1, dt)
     lo1, hi1, status1 = (np.asarray(x) for x in
                          js.safe_acceleration_range_with_status(one, dt, p1, v1, a1,
-                                                                   unroll=False))
+                                                                   solver=solver))
     assert (status1 == js.Status.OK).all() and (lo1 <= hi1).all(), (status1, hi1 - lo1)
 
 
