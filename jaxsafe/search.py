@@ -13,7 +13,9 @@ setpoints), a sliver 1e-4 rad/s^2 wide, 1.6e-3 below the exact range's end,
 so safe (the exact set of safe setpoints is an interval: every limit at
 every instant is a linear constraint on the setpoints), and its setpoints
 lead to states with status OK (``tests/test_safety.py`` pins that state).
-The search before session 24 returned the lower root there. Gradients use the
+Those counts are of the Illinois search (float64's until session 41); the
+search before session 24 returned the lower root there, and so does
+float64's Anderson-Bjorck search since session 41. Gradients use the
 implicit function theorem at the root (:func:`jax.custom_jvp`).
 
 :class:`Solver` says how it runs (iterations, unrolling, kernel, compaction):
