@@ -251,9 +251,10 @@ DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its
 #   (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more than
 #   1e-12 and 1 by more than 1e-9.
 # - float64, Anderson-Bjorck, since session 41: at 10, none short by more
-#   than 1e-12 of the span at those frequencies (largest shortfall 4.1e-11
-#   rad/s^2, at 20 Hz); at 9, 1 / 0 / 7 / 0 / 0 ends at 1 / 2.5 / 4 / 10 /
-#   20 Hz by more than 1e-12 (results/solver_convergence_cpu_s41.md). The
+#   than 1e-12 of the span at those frequencies (largest shortfall against
+#   40 of its own steps 3.9e-11 rad/s^2, at 20 Hz; 1.4e-12 at 4 Hz); at 9,
+#   1 / 0 / 7 / 0 / 0 ends at 1 / 2.5 / 4 / 10 / 20 Hz by more than 1e-12
+#   (results/solver_convergence_cpu_s41.md). The
 #   range on 4096 x 7 float64 states at 4 Hz ran 1.11x as fast as with 14
 #   Illinois steps, 1.04x at 20 Hz (one process, interleaved, 2-core AMD
 #   EPYC, session 40). Weighting the kept end by min(factor, 1/2) instead
