@@ -6,7 +6,9 @@ For each frequency, both ends of every joint state of a random iiwa rollout
 (float64, 64 robots x 60 steps of uniform random actions; the shape of
 ``tests/test_grad.py``'s states, not its action draw) are
 solved with ``jaxsafe.Solver(iterations=...)`` at each count, and against 40
-iterations. Per count it reports the ends the solve calls a root (case 0)
+iterations, with ``--weights`` (default: ``search.ROOT_WEIGHTS`` for float64;
+files before session 41 are Illinois', ``_cpu_s41`` is Anderson-Bjorck's).
+Per count it reports the ends the solve calls a root (case 0)
 whose residual is still more than 1e-9 / 1e-12 of the span below the
 search target (there the implicit-function gradient is not the derivative
 of the returned point; the target is tolerances.SEARCH_MARGIN below the
@@ -66,8 +68,8 @@ def _ends(solver, limits, dt, p, v, a):
     return [jnp.concatenate([o[k] for o in out]) for k in range(3)]
 
 
-def solve_with(iterations: int, states):
-    solver = js.Solver(iterations=iterations, unroll=False, kernel="xla")
+def solve_with(iterations: int, states, weights: str | None = None):
+    solver = js.Solver(iterations=iterations, unroll=False, kernel="xla", weights=weights)
     return [np.asarray(e) for e in jax.jit(functools.partial(_ends, solver))(*states)]
 
 
@@ -76,22 +78,26 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--iterations", default="12,20,24")
     parser.add_argument("--freqs", default="1,2.5,10,240")
+    parser.add_argument("--weights", choices=search.WEIGHTS, default=None,
+                        help="the root finder's weighting of a kept end (default: "
+                             "search.ROOT_WEIGHTS for float64)")
     parser.add_argument("--tag", default="cpu")
     args = parser.parse_args(argv)
+    weights = args.weights or search.ROOT_WEIGHTS[np.dtype(np.float64)]
     counts = [int(c) for c in args.iterations.split(",")]
     rows = []
     for freq in (float(f) for f in args.freqs.split(",")):
         states = rollout_states(freq)
-        ref = solve_with(REFERENCE_ITERATIONS, states)[0]
+        ref = solve_with(REFERENCE_ITERATIONS, states, weights)[0]
         for n in counts:
-            x, r, case = solve_with(n, states)
+            x, r, case = solve_with(n, states, weights)
             short = [int(((case == 0) & (r < -gap)).sum()) for gap in GAPS]
             rows.append((freq, n, x.size, *short, float(np.max(ref - x))))
             print(f"{freq:g} Hz, {n} iterations: {short} short of the root, "
                   f"shortfall {rows[-1][-1]:.2g}", flush=True)
     cpu = platform.processor() or platform.machine()
-    lines = [f"# Bracketing solve against its iteration count (float64, "
-             f"reference {REFERENCE_ITERATIONS})", "",
+    lines = [f"# Bracketing solve against its iteration count (float64, {weights} "
+             f"weights, reference {REFERENCE_ITERATIONS} of its steps)", "",
              f"Machine: {cpu}, {jax.devices()[0].platform}, jax {jax.__version__}", "",
              "| freq (Hz) | iterations | ends | short > 1e-9 | short > 1e-12 "
              "| max shortfall (rad/s^2) |",

@@ -91,6 +91,7 @@ def _constants() -> str:
         "/* Solver constants of jaxsafe/{search,certificates,tolerances}.py (float64),\n"
         " * see the comments there. */",
         f"#define JS_SOLVER_ITERATIONS {int(search.DEFAULT_ITERATIONS[f64])}",
+        f"#define JS_AB_MIN_DIVISOR {float(search.AB_MIN_DIVISOR[f64])!r}",
         f"#define JS_BRAKE_SCALE_ITERATIONS {int(certificates.BRAKE_SCALE_ITERATIONS)}",
         f"#define JS_FEASIBILITY_TOL {float(tol)!r}",
         f"#define JS_SEARCH_MARGIN {float(tolerances.SEARCH_MARGIN)!r}",

@@ -477,7 +477,7 @@ static inline int js_top_is_clear(const jaxsafe_side *s, double dt, double pos, 
 
 /* search._anderson_bjorck_factor: the weight of an end kept twice in a row. */
 static inline double js_ab_factor(double g_new, double g_old) {
-    if (!(isfinite(g_new) && isfinite(g_old) && g_old != 0)) return 0.5;
+    if (!(isfinite(g_new) && isfinite(g_old) && fabs(g_old) >= JS_AB_MIN_DIVISOR)) return 0.5;
     double m = 1.0 - g_new / g_old;
     return (m > 0 && m < 1) ? m : 0.5;
 }

@@ -57,7 +57,7 @@ from jaxsafe.xla_flags import fusion_emitters_off
 
 __all__ = ["Solver", "KERNELS", "DEFAULT_SOLVER", "COMPACT_MIN_ELEMENTS", "COMPACT_FRACTIONS",
            "COMPACT_FRACTIONS_KERNEL", "SCATTER_MAX_ELEMENTS", "DEFAULT_ITERATIONS", "ROOT_WEIGHTS",
-           "WEIGHTS",
+           "WEIGHTS", "AB_MIN_DIVISOR",
            "check_solver", "solver_of", "search_bounds", "solve", "upper_end", "compacted",
            "gathered", "flattened_batch", "flattening_rule"]
 
@@ -245,7 +245,8 @@ DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its
 # :func:`_regula_falsi_on_parts`). Enough that every end the solve calls a
 # root is one, and the implicit-function gradient of _upper_end_jvp is the
 # derivative of the returned point. benchmarks/solver_convergence.py (53 760
-# float64 ends per frequency of iiwa rollouts, against 40 Illinois steps):
+# float64 ends per frequency of iiwa rollouts; shortfalls against 40 steps of
+# the same search):
 # - float64, Illinois (halving), until session 40: at 14, no end short of the
 #   root by more than 1e-12 of the span at 1, 2.5, 4, 10, 20 and 240 Hz
 #   (largest shortfall 2.9e-12 rad/s^2); at 12, 18 ends short by more than
@@ -255,10 +256,12 @@ DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its
 #   40 of its own steps 3.9e-11 rad/s^2, at 20 Hz; 1.4e-12 at 4 Hz); at 9,
 #   1 / 0 / 7 / 0 / 0 ends at 1 / 2.5 / 4 / 10 / 20 Hz by more than 1e-12
 #   (results/solver_convergence_cpu_s41.md). The
-#   range on 4096 x 7 float64 states at 4 Hz ran 1.11x as fast as with 14
-#   Illinois steps, 1.04x at 20 Hz (one process, interleaved, 2-core AMD
-#   EPYC, session 40). Weighting the kept end by min(factor, 1/2) instead
-#   left 7 / 132 ends at 4 Hz short by 1e-9 / 1e-12 at 10 (session 41).
+#   range on 4096 x 7 float64 states at 4 Hz ran 1.13x as fast as with 14
+#   Illinois steps (9.26 against 7.97 ms, rounds 0.88 to 1.35), 1.04x at
+#   20 Hz (one process, compiled ahead, interleaved rounds, 2-core AMD EPYC,
+#   session 41). Weighting the kept end by min(factor, 1/2) instead left
+#   7 / 132 ends at 4 Hz short by 1e-9 / 1e-12 at 10 (session 41, against
+#   40 Illinois steps).
 # - float32 keeps Illinois: its residual's rounding makes the Anderson-Bjorck
 #   factor noisy near the root. On float32 casts of the same states (shortfall
 #   relative to max(|end|, 1) against 40 Illinois steps), 14 Illinois steps
@@ -272,6 +275,13 @@ DEFAULT_SOLVER = Solver()  # immutable: a caller changes settings by passing its
 # (float64) as fast as its 24 (benchmarks/solver_variants.py, 4096 x 7 at
 # 4 Hz, session 24).
 DEFAULT_ITERATIONS = {np.dtype(np.float32): 14, np.dtype(np.float64): 10}
+# The smallest |g_old| that _anderson_bjorck_factor divides by: the square root
+# of the dtype's smallest normal number, so that g_old**2 in the ratio's
+# derivative does not underflow to 0 (an infinite derivative). Far below any
+# value the factor meets: a kept end's value is a part of the residual minus
+# the target, at least RESIDUAL_RESOLUTION from zero where the secant uses it;
+# below the floor the factor is the Illinois half.
+AB_MIN_DIVISOR = {np.dtype(d): float(np.sqrt(np.finfo(d).tiny)) for d in (np.float32, np.float64)}
 ROOT_WEIGHTS = {np.dtype(np.float32): "illinois", np.dtype(np.float64): "anderson_bjorck"}
 
 
@@ -433,9 +443,13 @@ def _anderson_bjorck_factor(g_new, g_old):
     """Anderson-Bjorck's weight ``1 - g_new / g_old`` for the end kept twice
     in a row, where it lies in (0, 1) (``g_new`` and ``g_old``: the values at
     the new point and at the end it replaces, of one sign), else 0.5 (the
-    Illinois halving). Both branches are finite for every input, so neither
-    puts a NaN into values or second-order derivatives."""
-    usable = jnp.isfinite(g_new) & jnp.isfinite(g_old) & (g_old != 0)
+    Illinois halving). The ratio is formed only where both values are finite
+    and ``|g_old| >= AB_MIN_DIVISOR``, so it and its derivative
+    ``-g_new / g_old**2`` stay finite for residual-sized values (parts of
+    magnitude about 1, ``tolerances.RESIDUAL_RESOLUTION``) and no NaN enters
+    values or second-order derivatives through the branch not taken."""
+    floor = AB_MIN_DIVISOR[np.dtype(jnp.result_type(g_old))]
+    usable = jnp.isfinite(g_new) & jnp.isfinite(g_old) & (jnp.abs(g_old) >= floor)
     ratio = jnp.where(usable, g_new, 0.0) / jnp.where(usable, g_old, 1.0)
     m = 1.0 - ratio
     return jnp.where(usable & (m > 0) & (m < 1), m, 0.5)
@@ -783,7 +797,8 @@ def _passes(solver: Solver) -> tuple[Callable, Callable]:
 
 def _solve_elementwise(side: Side, dt, pos, vel, acc, solver: Solver, iterate: bool = True):
     """:func:`solve` as elementwise JAX: ``solver.iterations`` root-finder
-    iterations, ``solver.unroll`` how the loop runs.
+    iterations (None: :data:`DEFAULT_ITERATIONS` for the dtype), weighted as
+    ``solver.weights`` says, ``solver.unroll`` how the loop runs.
 
     ``iterate=False`` skips the root finder and returns ``(x, infeasible,
     case, searched)``: ``x`` is right wherever ``searched`` is False, and

@@ -158,14 +158,36 @@ def test_default_solver_takes_the_dtypes_iterations_and_weights():
                                          solver=solver)
         return np.stack([np.asarray(o) for o in out])
 
-    for dtype in (np.float64, np.float32):
-        d = np.dtype(dtype)
-        explicit = ends(dtype, iterations=search.DEFAULT_ITERATIONS[d],
+    f32, f64 = np.dtype(np.float32), np.dtype(np.float64)
+    # The measured defaults (search.DEFAULT_ITERATIONS' comment).
+    assert search.DEFAULT_ITERATIONS == {f32: 14, f64: 10}
+    assert search.ROOT_WEIGHTS == {f32: "illinois", f64: "anderson_bjorck"}
+    for d in (f64, f32):
+        explicit = ends(d.type, iterations=search.DEFAULT_ITERATIONS[d],
                         weights=search.ROOT_WEIGHTS[d])
-        np.testing.assert_array_equal(ends(dtype), explicit)
-    assert search.ROOT_WEIGHTS[np.dtype(np.float64)] == "anderson_bjorck"
+        np.testing.assert_array_equal(ends(d.type), explicit)
     illinois = ends(np.float64, iterations=10, weights="illinois")
     assert (illinois != ends(np.float64)).any()
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_anderson_bjorck_factor_falls_back_to_a_half_and_stays_finite(dtype):
+    """``1 - g_new / g_old`` where it lies in (0, 1); the Illinois half where
+    it does not, where either value is not finite, and where ``|g_old|`` is
+    below AB_MIN_DIVISOR; derivatives finite everywhere, zero on the half."""
+    from jaxsafe import search
+
+    floor = search.AB_MIN_DIVISOR[np.dtype(dtype)]
+    g_new = np.array([-0.25, 0.5, -2.0, 0.0, np.inf, -1.0, np.nan, -1e-30, -1.0], dtype)
+    g_old = np.array([-1.0, 2.0, -1.0, -1.0, 1.0, -np.inf, -1.0, floor / 2, 0.0], dtype)
+    want = np.array([0.75, 0.75, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5, 0.5], dtype)
+    got = np.asarray(jax.jit(search._anderson_bjorck_factor)(g_new, g_old))
+    np.testing.assert_array_equal(got, want)
+    grads = jax.vmap(jax.grad(search._anderson_bjorck_factor, argnums=(0, 1)))(g_new, g_old)
+    for grad in grads:
+        assert np.isfinite(np.asarray(grad)).all(), grad
+    np.testing.assert_array_equal(np.asarray(grads[0])[2:], 0)  # the half: no derivative
+    np.testing.assert_allclose(np.asarray(grads[0])[:2], [1.0, -0.5], rtol=1e-6)
 
 
 @pytest.mark.parametrize("flags", ["", xla_flags.FLAG, "--xla_cpu_use_fusion_emitters=true"])
@@ -281,7 +303,7 @@ def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
 # The joint-major layout and the C path (jaxsafe.native) run the same
 # elementwise algorithm; their ends differ only by rounding, through the root
 # finder: at its float64 default (10 Anderson-Bjorck steps) every float64 end
-# of 4 Hz rollouts, this test's frequency, lies within 1.3e-12 rad/s^2 of its
+# of 4 Hz rollouts, this test's frequency, lies within 1.4e-12 rad/s^2 of its
 # root (search.DEFAULT_ITERATIONS' comment; 3e-12 at every frequency for 14
 # Illinois steps before), so two ends of one root within twice that, with
 # room for the residual's own rounding.

@@ -32,3 +32,17 @@ def test_c_path_is_generated_from_the_same_profiles():
     for profile in PROFILES:  # every SymPy profile is printed as a C function
         assert f"jsg_{profile.name}(" in source
     assert "@" not in source.replace("@param", "")  # every template marker was replaced
+
+
+def test_c_template_refuses_a_float64_rule_it_does_not_implement(monkeypatch):
+    """js_solve implements Anderson-Bjorck weights; a float64 ROOT_WEIGHTS of
+    Illinois would leave the C path out of step with the JAX one, so the
+    emitter raises instead of writing it."""
+    import numpy as np
+    import pytest
+
+    from jaxsafe import search
+
+    monkeypatch.setitem(search.ROOT_WEIGHTS, np.dtype(np.float64), "illinois")
+    with pytest.raises(ValueError, match="ROOT_WEIGHTS"):
+        emit_c.render_source()
