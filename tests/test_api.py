@@ -162,12 +162,13 @@ def test_default_solver_takes_the_dtypes_iterations_and_weights():
     # The measured defaults (search.DEFAULT_ITERATIONS' comment).
     assert search.DEFAULT_ITERATIONS == {f32: 14, f64: 10}
     assert search.ROOT_WEIGHTS == {f32: "illinois", f64: "anderson_bjorck"}
+    default = {d: ends(d.type) for d in (f64, f32)}
     for d in (f64, f32):
         explicit = ends(d.type, iterations=search.DEFAULT_ITERATIONS[d],
                         weights=search.ROOT_WEIGHTS[d])
-        np.testing.assert_array_equal(ends(d.type), explicit)
+        np.testing.assert_array_equal(default[d], explicit)
     illinois = ends(np.float64, iterations=10, weights="illinois")
-    assert (illinois != ends(np.float64)).any()
+    assert (illinois != default[f64]).any()
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
