@@ -75,6 +75,10 @@ static double js_rebound_excursion(double b, double b_other, double j_up, double
     return speed * dt * (1.0 + n_b + n_o) + speed * speed / (2.0 * b_other);
 }
 
+/* certificates.REBOUND_RAMP_WEIGHT: the opposite stop's ramp counts half its
+ * steps at full speed in the rebound velocity's travel (js_rebound_velocity). */
+#define JS_REBOUND_RAMP_WEIGHT 0.5
+
 /* certificates._make_side */
 static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp, double a_min,
                          double a_max, double j_dn, double j_up, double brake, double brake_opp,
@@ -93,7 +97,7 @@ static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp,
     s->j_up = j_up;
     s->brake = brake;
     s->brake_opp = brake_opp;
-    double steps = 2.0 + ceil(brake_opp / j_up) + ceil(-a_min / j_up);
+    double steps = 1.0 + ceil(-a_min / j_up) + JS_REBOUND_RAMP_WEIGHT * ceil(brake_opp / j_up);
     s->rebound_lin = dt * steps;
     s->jerk = j_dn / dt;
 }

@@ -59,8 +59,8 @@ typedef struct {
     double brake;     /* brake floor magnitude (position certificate) */
     double brake_opp; /* the opposite side's brake floor */
     /* Hoisted per-limit-set terms (same operations as certificates.py, done once): */
-    double rebound_lin; /* _rebound_velocity's lin = dt (2 + ceil(brake_opp / j_up)
-                           + ceil(-a_min / j_up)) */
+    double rebound_lin; /* _rebound_velocity's lin = dt (1 + ceil(-a_min / j_up)
+                           + REBOUND_RAMP_WEIGHT ceil(brake_opp / j_up)), weight 0.5 */
     double jerk;        /* _position_certificate_peak's jerk = j_dn / dt */
 } jaxsafe_side;
 

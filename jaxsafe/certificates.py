@@ -172,27 +172,48 @@ def sides(limits: JointLimits, dt, dtype) -> tuple[Side, Side]:
     return upper, lower
 
 
+# The opposite stop's ramp counts half its steps at full speed in the rebound
+# velocity's travel (the straight ramp's bound, :func:`_rebound_velocity`).
+REBOUND_RAMP_WEIGHT = 0.5
+
+
 def _rebound_velocity(side: Side, dt, pos):
     """Lowest velocity a rebound starting at or above ``pos`` may reach.
 
-    ``v_opp``, or less negative where the opposite side's certificate could not
-    stop such a rebound before the opposite position limit: the speed ``v``
-    whose travel, at most ``v dt`` per step over the careful return (at most
-    ``ceil(-a_min / j_up)`` steps, plus the rest of an interval) and the
-    opposite ramp to its floor, plus its hold ``v^2 / (2 b_opp)``, fits in
-    the distance left to that limit. The overshooting return
-    (:func:`_overshoot_floor`, one step where it applies) fits the same
-    count: after that step the velocity is at least the floor and the
-    setpoint ``c >= 0`` already brakes the rebound, so the opposite side's
-    stop can start at once, its ramp to ``b_opp`` no longer than from 0;
-    the crossing interval, that step, the ramp and the rest of an interval
-    are ``3 + ceil(b_opp / j_up)`` steps at speeds up to ``v``, at most the
-    count here (``ceil(-a_min / j_up) >= 1``). (Counting its step back
-    from ``c`` to 0 as well cost width at 1 Hz: median 0.8065 against 0.8092,
-    p10 0.677 against 0.688, on 113 rated states, session 42.)
+    ``v_opp``, or less negative where the opposite side's certificate could
+    not stop such a rebound before the opposite position limit: the largest
+    speed ``v`` whose travel toward that limit fits in the distance left to
+    it. The travel is bounded in two parts:
+
+    * the crossing interval and the careful return (at most
+      ``ceil(-a_min / j_up)`` steps), at speeds up to ``v`` (the floor keeps
+      the velocity at or above ``-v``): at most ``v dt (1 + ceil(-a_min / j_up))``;
+    * the opposite side's stop from the return's end, at velocity ``>= -v``
+      and acceleration 0: its position certificate ramps the acceleration to
+      its brake floor ``b_opp`` at the fastest jerk in ``n_o = ceil(b_opp /
+      j_up)`` steps and holds it. That braking is at every instant at least
+      the straight ramp to ``b_opp`` over ``T = n_o dt`` (the setpoints rise
+      by ``j_up`` per step until they reach the floor), whose travel is
+      ``v T / 2 + v^2 / (2 b_opp) - b_opp T^2 / 24`` where the stop ends after
+      the ramp, and ``(2/3) v t`` for a stop at ``t <= T`` inside it; both are
+      at most ``v T / 2 + v^2 / (2 b_opp)``.
+
+    So ``v (lin) + v^2 / (2 b_opp) <= room`` with ``lin = dt (1 +
+    ceil(-a_min / j_up) + ceil(b_opp / j_up) / 2)``. (Until session 43 the
+    count was ``2 + ceil(b_opp / j_up) + ceil(-a_min / j_up)`` steps at full
+    speed, with a spare step; ``benchmarks/tightness.py`` found it the bound
+    that cost most width at 1 and 2.5 Hz.)
+
+    The overshooting return (:func:`_overshoot_floor`, one step where it
+    applies) fits the same count: its trough lies inside that step; after
+    it the velocity is at least the floor and the setpoint ``c >= 0``
+    already brakes the rebound, at least as hard as the stop above from 0.
+    The crossing interval and that step are 2 steps at speeds up to ``v``,
+    at most ``1 + ceil(-a_min / j_up)``.
     """
     room = jnp.maximum(pos - (side.p_lim - side.p_scale), 0.0)
-    steps = 2.0 + jnp.ceil(side.brake_opp / side.j_up) + jnp.ceil(-side.a_min / side.j_up)
+    steps = (1.0 + jnp.ceil(-side.a_min / side.j_up)
+             + REBOUND_RAMP_WEIGHT * jnp.ceil(side.brake_opp / side.j_up))
     lin = dt * steps
     speed = 2.0 * room / (lin + jnp.sqrt(lin * lin + 2.0 * room / side.brake_opp))
     return jnp.where(side.p_finite, jnp.maximum(side.v_opp, -speed), side.v_opp)
