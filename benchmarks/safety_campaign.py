@@ -6,7 +6,7 @@
 
 Each chunk draws ``--robots`` robots of 7 joints from a seed: asymmetric
 random limits (scale of the iiwa, see ``draw_chunk``), a prediction frequency
-log-uniform in [1, 1000] Hz, a jerk factor in [0.2, 1.0], a start at rest at a
+log-uniform in [1, 1000] Hz (``--freqs``), a jerk factor in [0.2, 1.0], a start at rest at a
 random position inside the limits, and an action mode (random, bang-bang with
 random switching, or constant). ``--limits shared`` draws one limit set,
 frequency and jerk factor per chunk for all its robots instead (arrays of one
@@ -53,6 +53,9 @@ from jaxsafe.kinematics import interval_extrema, step_compensated  # noqa: E402
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 N_JOINTS = 7
 MODES = ("random", "bang", "const")
+# Prediction frequencies (Hz), log-uniform between these; `--freqs` narrows them
+# (e.g. to the long steps, 1 to 5 Hz, where the rebound floors bind).
+FREQS = (1.0, 1000.0)
 FIELDS = ("pos", "vel", "acc", "jerk")
 # Flagged robot-joints listed (with their states) in the results, the first
 # by chunk and robot: enough to replay and diagnose each kind, few enough to
@@ -63,18 +66,19 @@ MAX_FLAGGED_LISTED = 50
 GUARANTEE = {np.dtype(np.float64): 1e-9, np.dtype(np.float32): 1e-4}
 
 
-def _draw_robots(rng, robots: int, shared: bool = False):
+def _draw_robots(rng, robots: int, shared: bool = False, freqs: tuple = FREQS):
     """Per-robot draws: limits, dt, start positions, action modes and frequencies.
 
     ``shared``: one draw of the limits, dt and jerk factor for all robots,
     arrays of one row (``(1, 7)``, dt ``(1, 1)``) that broadcast; the start
-    positions and modes stay per robot. ``info`` is per robot either way."""
+    positions and modes stay per robot. ``info`` is per robot either way.
+    ``freqs``: the frequency range (Hz, log-uniform)."""
     rows = 1 if shared else robots
     shape = (rows, N_JOINTS)
     u = lambda lo, hi, s=shape: rng.uniform(lo, hi, s)
     pmax, vmax, amax = u(1.0, 3.0), u(1.0, 3.5), u(5.0, 25.0)
     pmin, vmin, amin = -pmax * u(0.6, 1.4), -vmax * u(0.6, 1.4), -amax * u(0.6, 1.4)
-    freq = np.exp(u(np.log(1.0), np.log(1000.0), (rows, 1)))
+    freq = np.exp(u(np.log(freqs[0]), np.log(freqs[1]), (rows, 1)))
     dt = 1.0 / freq
     jerk_factor = u(0.2, 1.0)
     jmax = jerk_factor * (amax - amin) / dt
@@ -99,7 +103,8 @@ def _switch_probability(freq):
     return np.minimum(0.2, 20.0 / freq)
 
 
-def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None, shared: bool = False):
+def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None, shared: bool = False,
+               freqs: tuple = FREQS):
     """Limits, dt, start positions and actions of one chunk (deterministic in seed).
 
     The actions, ``(steps, robots, 7)``, are drawn here on the host (numpy).
@@ -107,10 +112,10 @@ def draw_chunk(seed: int, robots: int, steps: int, dtype, select=None, shared: b
     in the whole chunk (every random number is still drawn, in the same
     order; the arithmetic on them is done for the selected robots only);
     ``info`` still describes every robot of the chunk. ``shared``: one limit
-    set and dt for all robots (:func:`_draw_robots`).
+    set and dt for all robots (:func:`_draw_robots`); ``freqs`` its frequency range.
     """
     rng = np.random.default_rng(seed)
-    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared)
+    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared, freqs)
     shape = (robots, N_JOINTS)
     robot = slice(None) if select is None else select  # a slice copies nothing
     keep = functools.partial(_rows, robots=robots, robot=robot)
@@ -164,13 +169,14 @@ class DeviceActions(NamedTuple):
     switch_p: jax.Array  # (robots, 1) bang-bang switching probability per step
 
 
-def draw_chunk_device(seed: int, robots: int, dtype, shared: bool = False):
+def draw_chunk_device(seed: int, robots: int, dtype, shared: bool = False,
+                      freqs: tuple = FREQS):
     """Like :func:`draw_chunk`, but the per-step actions are drawn on the device
     inside the scan (``jax.random``, keyed by seed, robot and step), so that no
     ``(steps, robots, 7)`` array is drawn on the host or copied (3.7 GB for
     65536 robots x 2000 steps in float32). Same per-robot draws."""
     rng = np.random.default_rng(seed)
-    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared)
+    limits, dt, pos0, mode, freq, info = _draw_robots(rng, robots, shared, freqs)
     const = rng.uniform(-1.0, 1.0, (robots, N_JOINTS))
     keys = jax.random.split(jax.random.key(seed), robots)
     switch_p = np.broadcast_to(_switch_probability(freq), (robots, 1))
@@ -297,7 +303,7 @@ def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None
 
 
 def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select=None,
-         start: str = "rest", shared: bool = False):
+         start: str = "rest", shared: bool = False, freqs: tuple = FREQS):
     """Draw chunk ``seed`` and check it; ``select`` (an index array) keeps only
     those robots, with the actions they had in the whole chunk (replay).
     ``info["moving"]``: how many joints start moving (``start="moving"``);
@@ -305,10 +311,10 @@ def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select
     sel = (lambda tree: tree) if select is None else (lambda tree: jax.tree_util.tree_map(
         functools.partial(_rows, robots=robots, robot=select), tree))
     if device_actions:
-        limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype, shared)
+        limits, dt, pos0, gen, info = draw_chunk_device(seed, robots, dtype, shared, freqs)
         limits, dt, pos0, gen = sel((limits, dt, pos0, gen))
     else:
-        limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select, shared)
+        limits, dt, pos0, acts, info = draw_chunk(seed, robots, steps, dtype, select, shared, freqs)
     vel0 = acc0 = None
     if start == "moving":
         vel0, acc0 = draw_start(seed, limits, dt, pos0, robots, select)
@@ -320,7 +326,7 @@ def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select
 
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
              device_actions: bool = False, max_seconds: float = np.inf, progress=None,
-             start: str = "rest", shared: bool = False):
+             start: str = "rest", shared: bool = False, freqs: tuple = FREQS):
     """Check chunks until ``joint_steps`` (or, after a chunk, until ``max_seconds``
     have passed: then fewer, as reported); ``progress(dict)`` after each chunk;
     ``shared``: one limit set and dt per chunk (:func:`_draw_robots`)."""
@@ -335,7 +341,8 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
     t0 = time.perf_counter()
     for c in range(chunks):
         seed = seed0 + c
-        out, info = _run(seed, robots, steps, dtype, device_actions, start=start, shared=shared)
+        out, info = _run(seed, robots, steps, dtype, device_actions, start=start, shared=shared,
+                         freqs=freqs)
         moving += info.get("moving", 0)
         worst, local, counts, flags = jax.device_get(out)
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
@@ -365,7 +372,7 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
     seconds = time.perf_counter() - t0
     return {"start": start, "limits": "shared" if shared else "random",
             "moving_joints": moving, "joint_steps": done * per_chunk,
-            "chunks": done, "robots": robots,
+            "chunks": done, "robots": robots, "freqs": list(freqs),
             "steps": steps, "dtype": np.dtype(dtype).name, "seconds": seconds,
             "actions": "device" if device_actions else "host",
             "worst": dict(zip(FIELDS, map(float, worst_all))),
@@ -377,20 +384,33 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
 
 
 def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False,
-           start: str = "rest", shared: bool = False) -> None:
+           start: str = "rest", shared: bool = False, freqs: tuple = FREQS) -> None:
     """One robot of a chunk again. With ``shared``, alone it runs the flat
     layout, whose rounding may differ from the joint-major layout's of the
     whole chunk, so a flag may not recur (seen: a flagged robot of the
     session 39 float32 campaign replayed with none)."""
     seed, robot = (int(x) for x in spec.split(":"))
     (worst, _, counts, _), info = _run(seed, robots, steps, dtype, device_actions,
-                                    select=np.array([robot]), start=start, shared=shared)
+                                    select=np.array([robot]), start=start, shared=shared,
+                                    freqs=freqs)
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
         print(f"  worst signed {name} excess per joint: {np.asarray(worst[k, 0])}")
     print(f"  empty ranges {int(counts[0])}, non-finite {int(counts[1])}, "
           f"flagged {int(counts[2])}")
+
+
+def _parse_freqs(text: str) -> tuple:
+    """``LO,HI`` (Hz) as a pair of floats; ValueError naming ``--freqs`` unless
+    ``0 < LO <= HI`` and both finite."""
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"--freqs: expected LO,HI in Hz, got {text!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo <= hi):
+        raise ValueError(f"--freqs: need 0 < LO <= HI, both finite; got {text!r}")
+    return lo, hi
 
 
 def main(argv=None) -> int:
@@ -413,18 +433,21 @@ def main(argv=None) -> int:
     parser.add_argument("--limits", choices=["random", "shared"], default="random",
                         help="shared: one random limit set, frequency and jerk factor per "
                              "chunk for all its robots (the joint-major layout)")
+    parser.add_argument("--freqs", default=f"{FREQS[0]:g},{FREQS[1]:g}",
+                        help="LO,HI: prediction frequencies (Hz), log-uniform between them")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
     shared = args.limits == "shared"
+    freqs = _parse_freqs(args.freqs)
     dtype = np.dtype(args.dtype).type
     if args.replay:
         replay(args.replay, args.robots, args.steps, dtype, args.device_actions, args.start,
-               shared)
+               shared, freqs)
         return 0
     out = campaign(args.joint_steps, args.robots, args.steps, dtype, args.seed,
                    args.device_actions, args.max_seconds,
                    progress=lambda d: print(json.dumps(d), flush=True), start=args.start,
-                   shared=shared)
+                   shared=shared, freqs=freqs)
     info = machine()
     out["machine"] = info
     start_line = ("Start: at rest at a random position inside the limits." if args.start == "rest"
@@ -434,7 +457,7 @@ def main(argv=None) -> int:
     lines = [f"# Safety campaign ({out['dtype']})", "", f"Machine: {info}", "",
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
-             "steps; 1-1000 Hz, jerk factor 0.2-1.0, random asymmetric limits"
+             f"steps; {freqs[0]:g}-{freqs[1]:g} Hz, jerk factor 0.2-1.0, random asymmetric limits"
              + (", one set, frequency and jerk factor per chunk for all its robots"
                 if shared else "") + ")", "",
              start_line, "",
@@ -456,7 +479,8 @@ def main(argv=None) -> int:
               f"--robots {out['robots']} --steps {out['steps']} --dtype {out['dtype']}"
               f"{' --device-actions' if out['actions'] == 'device' else ''}"
               f"{' --start moving' if args.start == 'moving' else ''}"
-              f"{' --limits shared' if shared else ''}`):", ""]
+              f"{' --limits shared' if shared else ''}"
+              f"{'' if freqs == FREQS else f' --freqs {args.freqs}'}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
     if out["flagged"]:

@@ -502,3 +502,37 @@ def test_a_collapsed_range_whose_end_both_sides_accept_is_marked_so(ends, accept
     assert status == js.Status.OK and r_lo <= r_hi
     if accepted:
         assert r_lo <= float(lo) <= r_hi
+
+
+def test_campaign_at_long_steps_keeps_every_limit_without_dead_ends():
+    """``--freqs 1,5``: the long steps, where the rebound floors and the
+    rebound velocity's position room bind (session 43 tightened that room's
+    travel bound). Random asymmetric limits, jerk factor 0.2 to 1, random,
+    bang-bang and constant actions from rest, every interval checked exactly:
+    no excess past the float64 guarantee, no empty range, no flag."""
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from safety_campaign import GUARANTEE, campaign
+
+    out = campaign(256 * 7 * 300, 256, 300, np.float64, 11, freqs=(1.0, 5.0))
+    assert out["freqs"] == [1.0, 5.0]
+    assert max(out["worst"].values()) <= GUARANTEE[np.dtype(np.float64)]
+    assert (out["empty_ranges"], out["nonfinite_outputs"], out["flagged_states"]) == (0, 0, 0)
+
+
+def test_campaign_frequency_range_is_drawn_and_validated():
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
+    from safety_campaign import _parse_freqs, draw_chunk
+
+    info = draw_chunk(5, 64, 10, np.float64, freqs=(2.0, 3.0))[4]
+    assert ((info["freq"] >= 2.0) & (info["freq"] <= 3.0)).all()
+    assert np.unique(info["freq"]).size == 64
+    assert _parse_freqs("1,5") == (1.0, 5.0)
+    for bad in ("5,1", "0,5", "1", "1,inf", "a,b"):
+        with pytest.raises(ValueError, match="--freqs"):
+            _parse_freqs(bad)
