@@ -175,19 +175,28 @@ def sides(limits: JointLimits, dt, dtype) -> tuple[Side, Side]:
 # The opposite stop's ramp counts half its steps at full speed in the rebound
 # velocity's travel (the straight ramp's bound, :func:`_rebound_velocity`).
 REBOUND_RAMP_WEIGHT = 0.5
+# The crossing interval's travel, given the velocity where it starts, is at
+# most the chord's: half the interval at full speed, less half its starting
+# velocity times dt (:func:`_rebound_velocity`).
+CROSSING_CHORD_WEIGHT = 0.5
 
 
-def _rebound_velocity(side: Side, dt, pos):
+def _rebound_velocity(side: Side, dt, pos, crossing_vel=None):
     """Lowest velocity a rebound starting at or above ``pos`` may reach.
 
     ``v_opp``, or less negative where the opposite side's certificate could
     not stop such a rebound before the opposite position limit: the largest
     speed ``v`` whose travel toward that limit fits in the distance left to
-    it. The travel is bounded in two parts:
+    it. The travel is bounded in three parts:
 
-    * the crossing interval and the careful return (at most
-      ``ceil(-a_min / j_up)`` steps), at speeds up to ``v`` (the floor keeps
-      the velocity at or above ``-v``): at most ``v dt (1 + ceil(-a_min / j_up))``;
+    * the crossing interval: at most ``v dt`` (the floor keeps the velocity
+      at or above ``-v``). Given ``crossing_vel``, the velocity where that
+      interval starts at ``pos`` with the setpoint falling through it (the
+      velocity certificate and its tail), the velocity is concave there and
+      ends at or above ``-v``, so above the chord: at most ``dt (v -
+      crossing_vel) / 2``;
+    * the careful return (at most ``n_r = ceil(-a_min / j_up)`` steps) at
+      speeds up to ``v``: at most ``v dt n_r``;
     * the opposite side's stop from the return's end, at velocity ``>= -v``
       and acceleration 0: its position certificate ramps the acceleration to
       its brake floor ``b_opp`` at the fastest jerk in ``n_o = ceil(b_opp /
@@ -198,22 +207,30 @@ def _rebound_velocity(side: Side, dt, pos):
       the ramp, and ``(2/3) v t`` for a stop at ``t <= T`` inside it; both are
       at most ``v T / 2 + v^2 / (2 b_opp)``.
 
-    So ``v (lin) + v^2 / (2 b_opp) <= room`` with ``lin = dt (1 +
-    ceil(-a_min / j_up) + ceil(b_opp / j_up) / 2)``. (Until session 43 the
-    count was ``2 + ceil(b_opp / j_up) + ceil(-a_min / j_up)`` steps at full
-    speed, with a spare step; ``benchmarks/tightness.py`` found it the bound
-    that cost most width at 1 and 2.5 Hz.)
+    So ``v lin + v^2 / (2 b_opp) <= room``, ``lin = dt (1 + n_r + n_o / 2)``
+    and ``room`` the distance to the limit, or with ``crossing_vel``
+    ``lin = dt (1/2 + n_r + n_o / 2)`` and ``room`` that distance plus
+    ``dt crossing_vel / 2``. (Until session 43: ``2 + n_o + n_r`` steps at
+    full speed, one of them spare; ``benchmarks/tightness.py`` found it the
+    bound that cost most width at 1 and 2.5 Hz.)
 
     The overshooting return (:func:`_overshoot_floor`, one step where it
-    applies) fits the same count: its trough lies inside that step; after
-    it the velocity is at least the floor and the setpoint ``c >= 0``
-    already brakes the rebound, at least as hard as the stop above from 0.
-    The crossing interval and that step are 2 steps at speeds up to ``v``,
-    at most ``1 + ceil(-a_min / j_up)``.
+    applies) fits the same count: its trough lies inside that step (so the
+    crossing interval also ends at or above ``-v``); after it the velocity
+    is at least the floor and the setpoint ``c >= 0`` already brakes the
+    rebound, at least as hard as the stop above from 0. The crossing
+    interval and that step are counted as above with ``n_r = 1``, at most
+    the count here.
     """
-    room = jnp.maximum(pos - (side.p_lim - side.p_scale), 0.0)
-    steps = (1.0 + jnp.ceil(-side.a_min / side.j_up)
-             + REBOUND_RAMP_WEIGHT * jnp.ceil(side.brake_opp / side.j_up))
+    p_min = side.p_lim - side.p_scale
+    n_r = jnp.ceil(-side.a_min / side.j_up)
+    ramp = REBOUND_RAMP_WEIGHT * jnp.ceil(side.brake_opp / side.j_up)
+    if crossing_vel is None:
+        room = jnp.maximum(pos - p_min, 0.0)
+        steps = 1.0 + n_r + ramp
+    else:
+        room = jnp.maximum(pos - p_min + CROSSING_CHORD_WEIGHT * dt * crossing_vel, 0.0)
+        steps = CROSSING_CHORD_WEIGHT + n_r + ramp
     lin = dt * steps
     speed = 2.0 * room / (lin + jnp.sqrt(lin * lin + 2.0 * room / side.brake_opp))
     return jnp.where(side.p_finite, jnp.maximum(side.v_opp, -speed), side.v_opp)
@@ -321,7 +338,11 @@ def _velocity_certificate_peak(side: Side, dt, pos1, vel1, x, overshoot: bool = 
     m = jnp.maximum(jnp.ceil(xp / side.j_dn), 1.0)
     a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
     v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
-    floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, pos1),
+    # The crossing interval starts m - 1 steps after pos1, the velocity rising
+    # from vel1 meanwhile: there at or above pos1 + (m - 1) dt min(vel1, 0),
+    # at a velocity v_m >= vel1 (so vel1 is a smaller, safe chord credit).
+    p_m = pos1 + (m - 1.0) * dt * jnp.minimum(vel1, 0.0)
+    floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, p_m, vel1),
                            overshoot=overshoot)
     cross = _crossing_setpoint(side, a_m - side.j_dn, floor)
     cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
@@ -422,7 +443,7 @@ def velocity_tail(side: Side, dt, pos, vel, acc, overshoot: bool = True):
     the position certificates. With ``overshoot=False`` the crossing takes the
     careful floor: at least the tail itself, everywhere (the compacted
     solve's first pass, :func:`jaxsafe.search._first_ends`)."""
-    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos),
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos, vel),
                            overshoot=overshoot)
     ramp = acc - side.j_dn
     crossing = _crossing_setpoint(side, ramp, floor)
