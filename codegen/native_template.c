@@ -101,8 +101,7 @@ static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp,
     s->brake = brake;
     s->brake_opp = brake_opp;
     double n_r = ceil(-a_min / j_up), ramp = JS_REBOUND_RAMP_WEIGHT * ceil(brake_opp / j_up);
-    s->rebound_lin = dt * (1.0 + n_r + ramp);
-    s->rebound_lin_chord = dt * (JS_CROSSING_CHORD_WEIGHT + n_r + ramp);
+    s->rebound_lin = dt * (JS_CROSSING_CHORD_WEIGHT + n_r + ramp);
     s->jerk = j_dn / dt;
 }
 
@@ -156,26 +155,16 @@ int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
     return 0;
 }
 
-/* certificates._rebound_velocity: the speed whose travel fits in room, lin the
- * side's hoisted rebound_lin or rebound_lin_chord (js_make_side). */
-static inline double js_rebound_speed_limit(const jaxsafe_side *s, double room, double lin) {
+/* certificates._rebound_velocity (the rebound from state (pos, vel) with setpoint acc) */
+static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, double pos,
+                                         double vel, double acc) {
+    if (s->p_finite == 0.0) return s->v_opp;
+    double p_c = pos + js_max(acc, 0.0) * js_min(vel, 0.0) * (dt / s->j_dn);
+    double v_c = vel + dt * js_min(acc, 0.0);
+    double room = js_max(p_c - (s->p_lim - s->p_scale) + JS_CROSSING_CHORD_WEIGHT * dt * v_c, 0.0);
+    double lin = s->rebound_lin;
     double speed = 2.0 * room / (lin + sqrt(lin * lin + 2.0 * room / s->brake_opp));
     return js_max(s->v_opp, -speed);
-}
-
-/* certificates._rebound_velocity, without crossing_vel */
-static inline double js_rebound_velocity(const jaxsafe_side *s, double pos) {
-    if (s->p_finite == 0.0) return s->v_opp;
-    return js_rebound_speed_limit(s, js_max(pos - (s->p_lim - s->p_scale), 0.0), s->rebound_lin);
-}
-
-/* certificates._rebound_velocity, with crossing_vel (the chord credit) */
-static inline double js_rebound_velocity_chord(const jaxsafe_side *s, double dt, double pos,
-                                               double crossing_vel) {
-    if (s->p_finite == 0.0) return s->v_opp;
-    double room = js_max(pos - (s->p_lim - s->p_scale)
-                         + JS_CROSSING_CHORD_WEIGHT * dt * crossing_vel, 0.0);
-    return js_rebound_speed_limit(s, room, s->rebound_lin_chord);
 }
 
 /* certificates._bound_root */
@@ -244,9 +233,8 @@ static inline double js_velocity_certificate_peak(const jaxsafe_side *s, double 
     double m = js_max(ceil(x / s->j_dn), 1.0);
     double a_m = js_max(x - (m - 1.0) * s->j_dn, 0.0); /* last positive setpoint */
     double v_m = vel1 + dt * (m - 1.0) * (x + a_m) / 2.0;
-    double p_m = pos1 + (m - 1.0) * dt * js_min(vel1, 0.0); /* at or below the crossing's start */
     double ramp = a_m - s->j_dn;
-    double floor_ = js_rebound_floor(s, dt, v_m, a_m, js_rebound_velocity_chord(s, dt, p_m, vel1),
+    double floor_ = js_rebound_floor(s, dt, v_m, a_m, js_rebound_velocity(s, dt, pos1, vel1, x),
                                      overshoot,
                                      js_max(ramp, s->a_min));
     double cross = js_crossing_setpoint(s, ramp, floor_);
@@ -294,7 +282,8 @@ static inline double js_position_certificate_peak(const jaxsafe_side *s, double 
 /* certificates._return_setpoint */
 static inline double js_return_setpoint(const jaxsafe_side *s, double dt, double pos, double vel,
                                         double acc) {
-    double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, pos), 0, 0.0);
+    double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos, vel, acc), 0,
+                                     0.0);
     double c = js_max(js_max(acc - s->j_dn, s->a_min), js_max(floor_, -s->j_up));
     return js_min(c, 0.0);
 }
@@ -326,7 +315,7 @@ static inline double js_velocity_tail(const jaxsafe_side *s, double dt, double p
     double ramp = acc - s->j_dn;
     if (!(acc > 0)) return js_overshoot_step(s, dt, vel, acc);
     if (ramp > 0) return ramp;
-    double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity_chord(s, dt, pos, vel),
+    double floor_ = js_rebound_floor(s, dt, vel, acc, js_rebound_velocity(s, dt, pos, vel, acc),
                                      overshoot,
                                      js_max(ramp, s->a_min));
     return js_crossing_setpoint(s, ramp, floor_);

@@ -181,20 +181,29 @@ REBOUND_RAMP_WEIGHT = 0.5
 CROSSING_CHORD_WEIGHT = 0.5
 
 
-def _rebound_velocity(side: Side, dt, pos, crossing_vel=None):
-    """Lowest velocity a rebound starting at or above ``pos`` may reach.
+def _rebound_velocity(side: Side, dt, pos, vel, acc):
+    """Lowest velocity a rebound may reach that starts from state ``(pos,
+    vel)`` with setpoint ``acc``: the setpoints after ``acc`` fall at the
+    fastest jerk while positive (``m - 1`` steps, ``m = ceil(acc / j_dn)``),
+    one interval reaches the crossing setpoint (or, from ``acc <= 0``, the
+    next setpoint ``<= 0``), and the careful return follows.
 
     ``v_opp``, or less negative where the opposite side's certificate could
     not stop such a rebound before the opposite position limit: the largest
     speed ``v`` whose travel toward that limit fits in the distance left to
-    it. The travel is bounded in three parts:
+    it. The travel is bounded in four parts:
 
-    * the crossing interval: at most ``v dt`` (the floor keeps the velocity
-      at or above ``-v``). Given ``crossing_vel``, the velocity where that
-      interval starts at ``pos`` with the setpoint falling through it (the
-      velocity certificate and its tail), the velocity is concave there and
-      ends at or above ``-v``, so above the chord: at most ``dt (v -
-      crossing_vel) / 2``;
+    * the ``m - 1 < acc / j_dn`` falling positive setpoints, the velocity
+      rising from ``vel``: at most ``(acc / j_dn) dt max(-vel, 0)``;
+    * the crossing interval, where the velocity stays at or above ``-v``
+      (the floor keeps it there) and starts at ``v_0 >= vel``. Where the
+      setpoint falls through it the velocity is concave, so above its
+      chord: at most ``dt (v - v_0) / 2 <= dt (v - vel) / 2``. Where it
+      rises from ``acc <= 0`` the acceleration is at least ``acc``, so the
+      velocity is above the line ``vel + acc t``: at most
+      ``dt (-vel - acc dt / 2)``, and at most ``v dt``; the smaller of the
+      two is at most their mean, below ``dt (v - vel - acc dt) / 2``. So at
+      most ``dt (v - v_c) / 2``, ``v_c = vel + dt min(acc, 0)``;
     * the careful return (at most ``n_r = ceil(-a_min / j_up)`` steps) at
       speeds up to ``v``: at most ``v dt n_r``;
     * the opposite side's stop from the return's end, at velocity ``>= -v``
@@ -207,12 +216,17 @@ def _rebound_velocity(side: Side, dt, pos, crossing_vel=None):
       the ramp, and ``(2/3) v t`` for a stop at ``t <= T`` inside it; both are
       at most ``v T / 2 + v^2 / (2 b_opp)``.
 
-    So ``v lin + v^2 / (2 b_opp) <= room``, ``lin = dt (1 + n_r + n_o / 2)``
-    and ``room`` the distance to the limit, or with ``crossing_vel``
-    ``lin = dt (1/2 + n_r + n_o / 2)`` and ``room`` that distance plus
-    ``dt crossing_vel / 2``. (Until session 43: ``2 + n_o + n_r`` steps at
-    full speed, one of them spare; ``benchmarks/tightness.py`` found it the
-    bound that cost most width at 1 and 2.5 Hz.)
+    So ``v lin + v^2 / (2 b_opp) <= room``, ``lin = dt (1/2 + n_r + n_o / 2)``
+    and ``room`` the distance from ``pos + max(acc, 0) min(vel, 0) dt / j_dn``
+    to the limit plus ``dt v_c / 2``. (Until session 43: ``2 + n_o + n_r`` steps at
+    full speed from ``pos``, one of them spare; ``benchmarks/tightness.py``
+    found it the bound that cost most width at 1 and 2.5 Hz.) Every caller
+    passes the state its own next interval starts from, the velocity
+    certificate ``(pos1, vel1, x)`` as the return certificate does, so that
+    XLA computes one speed for both (with two, the range took 0.93x the
+    time, float32, 4 Hz, session 43; ``m - 1`` itself, a second use of the
+    certificate's division by ``j_dn``, split the program into 18 more
+    kernels and cost as much).
 
     The overshooting return (:func:`_overshoot_floor`, one step where it
     applies) fits the same count: its trough lies inside that step (so the
@@ -222,15 +236,11 @@ def _rebound_velocity(side: Side, dt, pos, crossing_vel=None):
     interval and that step are counted as above with ``n_r = 1``, at most
     the count here.
     """
-    p_min = side.p_lim - side.p_scale
-    n_r = jnp.ceil(-side.a_min / side.j_up)
-    ramp = REBOUND_RAMP_WEIGHT * jnp.ceil(side.brake_opp / side.j_up)
-    if crossing_vel is None:
-        room = jnp.maximum(pos - p_min, 0.0)
-        steps = 1.0 + n_r + ramp
-    else:
-        room = jnp.maximum(pos - p_min + CROSSING_CHORD_WEIGHT * dt * crossing_vel, 0.0)
-        steps = CROSSING_CHORD_WEIGHT + n_r + ramp
+    p_c = pos + jnp.maximum(acc, 0.0) * jnp.minimum(vel, 0.0) * (dt / side.j_dn)
+    v_c = vel + dt * jnp.minimum(acc, 0.0)
+    room = jnp.maximum(p_c - (side.p_lim - side.p_scale) + CROSSING_CHORD_WEIGHT * dt * v_c, 0.0)
+    steps = (CROSSING_CHORD_WEIGHT + jnp.ceil(-side.a_min / side.j_up)
+             + REBOUND_RAMP_WEIGHT * jnp.ceil(side.brake_opp / side.j_up))
     lin = dt * steps
     speed = 2.0 * room / (lin + jnp.sqrt(lin * lin + 2.0 * room / side.brake_opp))
     return jnp.where(side.p_finite, jnp.maximum(side.v_opp, -speed), side.v_opp)
@@ -338,11 +348,7 @@ def _velocity_certificate_peak(side: Side, dt, pos1, vel1, x, overshoot: bool = 
     m = jnp.maximum(jnp.ceil(xp / side.j_dn), 1.0)
     a_m = jnp.maximum(xp - (m - 1.0) * side.j_dn, 0.0)  # last positive setpoint
     v_m = vel1 + dt * (m - 1.0) * (xp + a_m) / 2.0
-    # The crossing interval starts m - 1 steps after pos1, the velocity rising
-    # from vel1 meanwhile: there at or above pos1 + (m - 1) dt min(vel1, 0),
-    # at a velocity v_m >= vel1 (so vel1 is a smaller, safe chord credit).
-    p_m = pos1 + (m - 1.0) * dt * jnp.minimum(vel1, 0.0)
-    floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, p_m, vel1),
+    floor = _rebound_floor(side, dt, v_m, a_m, _rebound_velocity(side, dt, pos1, vel1, x),
                            overshoot=overshoot)
     cross = _crossing_setpoint(side, a_m - side.j_dn, floor)
     cross = jnp.minimum(cross, a_m - jnp.finfo(a_m.dtype).tiny)
@@ -385,7 +391,8 @@ def _return_setpoint(side: Side, dt, pos, vel, acc):
     """The return certificate's next setpoint after ``acc``: down at the fastest
     jerk, not below the rebound floor nor below ``-j_up`` (so that one step
     returns it to 0), and not above 0."""
-    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos), overshoot=False)
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos, vel, acc),
+                           overshoot=False)
     c = jnp.maximum(jnp.maximum(acc - side.j_dn, side.a_min), jnp.maximum(floor, -side.j_up))
     return jnp.minimum(c, 0.0)
 
@@ -443,7 +450,7 @@ def velocity_tail(side: Side, dt, pos, vel, acc, overshoot: bool = True):
     the position certificates. With ``overshoot=False`` the crossing takes the
     careful floor: at least the tail itself, everywhere (the compacted
     solve's first pass, :func:`jaxsafe.search._first_ends`)."""
-    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos, vel),
+    floor = _rebound_floor(side, dt, vel, acc, _rebound_velocity(side, dt, pos, vel, acc),
                            overshoot=overshoot)
     ramp = acc - side.j_dn
     crossing = _crossing_setpoint(side, ramp, floor)

@@ -67,10 +67,9 @@ typedef struct {
     double brake;     /* brake floor magnitude (position certificate) */
     double brake_opp; /* the opposite side's brake floor */
     /* Hoisted per-limit-set terms (same operations as certificates.py, done once): */
-    double rebound_lin; /* _rebound_velocity's lin = dt (1 + ceil(-a_min / j_up)
-                           + REBOUND_RAMP_WEIGHT ceil(brake_opp / j_up)), weight 0.5 */
-    double rebound_lin_chord; /* the same with crossing_vel: CROSSING_CHORD_WEIGHT (0.5)
-                                 in place of the 1 */
+    double rebound_lin; /* _rebound_velocity's lin = dt (CROSSING_CHORD_WEIGHT
+                           + ceil(-a_min / j_up) + REBOUND_RAMP_WEIGHT ceil(brake_opp / j_up)),
+                           both weights 0.5 */
     double jerk;        /* _position_certificate_peak's jerk = j_dn / dt */
 } jaxsafe_side;
 
