@@ -3,7 +3,9 @@ the return it is derived for (after the crossing interval) keeps the velocity
 floor at every instant, stays inside the jerk and acceleration limits, ends
 at acceleration 0 and, where it went past 0, at velocity <= 0; the floor is
 the lowest crossing setpoint for which that return does; and the derived
-overshoot floor is never above the careful one where it applies."""
+overshoot floor is never above the careful one where it applies. The rebound
+velocity (the floor's limit near the opposite position limit) leaves the
+opposite side's stop room before that limit."""
 
 import jax
 import jax.numpy as jnp
@@ -122,3 +124,111 @@ def test_overshooting_step_ends_at_or_below_velocity_zero():
     past = c > 0
     assert past.mean() > 0.2
     assert (v_end[past] <= ROUNDING * np.asarray(side.v_lim - side.v_opp)[past]).all()
+
+
+
+# Steps of the velocity certificate's tail from a positive setpoint until it
+# is back at 0 (ramp, crossing and return: at most 1 / 0.2 steps each at
+# jerk factor 0.2), and of the opposite side's ramp to its brake floor.
+TAIL_STEPS = 16
+STOP_RAMP_STEPS = 6
+# Rounding allowance for the lowest position, a fraction of the position span.
+POS_ROUNDING = 1e-12
+
+
+def _stop(side, dt, pos, vel, acc, low):
+    """The opposite side's stop from a rebound at acceleration ``acc >= 0``:
+    setpoints rising by ``j_up`` per step to its brake floor ``b_opp`` (or
+    down to it), then held (the hold's lowest point in closed form); the
+    lowest position so far."""
+    b = side.brake_opp
+    for _ in range(STOP_RAMP_STEPS):
+        nxt = jnp.where(vel < 0, jnp.where(acc > b, b, jnp.minimum(acc + side.j_up, b)), acc)
+        low = jnp.minimum(low, interval_extrema(pos, vel, acc, nxt, dt).pos_min)
+        pos, vel = step(pos, vel, acc, nxt, dt)
+        acc = nxt
+    held = (vel < 0) & (acc == b)
+    return jnp.where(held, jnp.minimum(low, pos - vel * vel / (2.0 * b)), low), (vel >= 0) | held
+
+
+@jax.jit
+def _tail_rebound(side, dt, pos, vel, acc):
+    """Velocity certificate: its tail from ``(pos, vel, acc > 0)`` until the
+    setpoint is back at or above 0 after going below it (the careful
+    return's 0, or the overshooting return's ``c >= 0``: the opposite side's
+    certificate, which accepted that setpoint, takes over from there), then
+    the opposite stop from that setpoint.
+    Returns the rebound velocity at the start, the lowest position and
+    velocity, whether the tail returned, went below velocity 0 and stopped."""
+    v_floor = C._rebound_velocity(side, dt, pos, vel, acc)
+    low, v_low = pos, vel
+    below = done = jnp.zeros(pos.shape, bool)
+    for _ in range(TAIL_STEPS):
+        nxt = C.velocity_tail(side, dt, pos, vel, acc)
+        ext = interval_extrema(pos, vel, acc, nxt, dt)
+        low = jnp.where(done, low, jnp.minimum(low, ext.pos_min))
+        v_low = jnp.where(done, v_low, jnp.minimum(v_low, ext.vel_min))
+        p1, v1 = step(pos, vel, acc, nxt, dt)
+        pos, vel, acc = (jnp.where(done, old, new) for old, new in
+                         ((pos, p1), (vel, v1), (acc, nxt)))
+        below = below | (acc < 0)
+        done = done | (below & (acc >= 0))
+    low, stopped = _stop(side, dt, pos, vel, acc, low)
+    return v_floor, low, v_low, done, vel < 0, stopped
+
+
+@jax.jit
+def _return_rebound(side, dt, pos, vel, acc):
+    """Return certificate: its step to :func:`_return_setpoint` ``c`` and back
+    to 0, then the opposite stop (same outputs)."""
+    v_floor = C._rebound_velocity(side, dt, pos, vel, acc)
+    c = C._return_setpoint(side, dt, pos, vel, acc)
+    zero = jnp.zeros_like(c)
+    e1 = interval_extrema(pos, vel, acc, c, dt)
+    p1, v1 = step(pos, vel, acc, c, dt)
+    e2 = interval_extrema(p1, v1, c, zero, dt)
+    p2, v2 = step(p1, v1, c, zero, dt)
+    low, stopped = _stop(side, dt, p2, v2, zero, jnp.minimum(e1.pos_min, e2.pos_min))
+    done = jnp.ones(pos.shape, bool)
+    return v_floor, low, jnp.minimum(e1.vel_min, e2.vel_min), done, v2 < 0, stopped
+
+
+@pytest.mark.parametrize("freq", [1.0, 2.5, 4.0, 10.0])
+@pytest.mark.parametrize("path", ["tail", "return"])
+def test_rebound_velocity_leaves_the_opposite_stop_room(freq, path):
+    """Wherever a rebound keeps the rebound velocity ``-v`` of the state it
+    starts from (the floors keep it there), it and the opposite side's stop
+    at its brake floor stay above the opposite position limit (exact
+    interval minima and the hold's closed-form lowest point): the travel
+    bound of :func:`jaxsafe.certificates._rebound_velocity` (chord credit,
+    half the ramp). Checked on the velocity certificate's tail and on the
+    return certificate, from random states near that limit."""
+    dt = 1.0 / freq
+    seed = int(8 * freq) + (path == "return")
+    limits = random_limits(seed, 7, dt)
+    upper, _ = C.sides(limits, jnp.asarray(dt), jnp.float64)
+    rng = np.random.default_rng(seed)
+    shape = (4096, 7)
+    side = jax.tree_util.tree_map(lambda f: jnp.broadcast_to(f, shape), upper)
+    f = {k: np.asarray(v) for k, v in side._asdict().items()}
+    p_min = f["p_lim"] - f["p_scale"]
+    pos = p_min + rng.uniform(0.0, 0.5, shape) * f["p_scale"]
+    vel = f["v_opp"] + rng.uniform(0.0, 1.0, shape) * (f["v_lim"] - f["v_opp"])
+    lo_acc = 0.0 if path == "tail" else f["a_min"]
+    acc = lo_acc + rng.uniform(0.0, 1.0, shape) * (f["a_max"] - lo_acc)
+    run = _tail_rebound if path == "tail" else _return_rebound
+    state = (jnp.asarray(x) for x in (pos, vel, acc))
+    v_floor, low, v_low, done, rebound, stopped = (
+        np.asarray(o) for o in run(side, jnp.asarray(dt), *state))
+    v_span = f["v_lim"] - f["v_opp"]
+    kept = done & stopped & (v_low >= v_floor - ROUNDING * v_span)
+    binding = kept & rebound & (v_floor > f["v_opp"])
+    assert kept.mean() > 0.3, kept.mean()  # 0.38 to 0.87 (session 43)
+    assert binding.mean() > 0.1, binding.mean()  # 0.16 to 0.42
+    excess = (p_min - low)[kept] / f["p_scale"][kept]
+    assert (excess <= POS_ROUNDING).all(), np.sort(excess)[-5:]
+    # not vacuous: some binding rebounds use most of the room (the closest
+    # come within 0.12 to 0.29 of it on the tail, 0.015 to 0.021 on the
+    # return, session 43)
+    room = (pos - p_min)[binding]
+    assert ((low - p_min)[binding] < 0.3 * room).any()
