@@ -492,7 +492,8 @@ def main(argv=None) -> int:
     text = "\n".join(lines) + "\n"
     print(text)
     tag = ((args.tag or info["platform"]) + ("_moving" if args.start == "moving" else "")
-           + ("_shared" if shared else ""))
+           + ("_shared" if shared else "")
+           + ("" if freqs == FREQS else f"_{freqs[0]:g}to{freqs[1]:g}hz"))
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"safety_campaign_{out['dtype']}_{tag}.md").write_text(text)
     (RESULTS / f"safety_campaign_{out['dtype']}_{tag}.json").write_text(json.dumps(out, indent=2))

@@ -175,9 +175,9 @@ def sides(limits: JointLimits, dt, dtype) -> tuple[Side, Side]:
 # The opposite stop's ramp counts half its steps at full speed in the rebound
 # velocity's travel (the straight ramp's bound, :func:`_rebound_velocity`).
 REBOUND_RAMP_WEIGHT = 0.5
-# The crossing interval's travel, given the velocity where it starts, is at
-# most the chord's: half the interval at full speed, less half its starting
-# velocity times dt (:func:`_rebound_velocity`).
+# The crossing interval's travel is at most half the interval at full speed,
+# less half of v_c dt, v_c = vel + dt min(acc, 0) from the state it starts
+# at (its chord, or the mean of two bounds: :func:`_rebound_velocity`).
 CROSSING_CHORD_WEIGHT = 0.5
 
 
@@ -197,8 +197,8 @@ def _rebound_velocity(side: Side, dt, pos, vel, acc):
       rising from ``vel``: at most ``(acc / j_dn) dt max(-vel, 0)``;
     * the crossing interval, where the velocity stays at or above ``-v``
       (the floor keeps it there) and starts at ``v_0 >= vel``. Where the
-      setpoint falls through it the velocity is concave, so above its
-      chord: at most ``dt (v - v_0) / 2 <= dt (v - vel) / 2``. Where it
+      setpoint falls the velocity is concave, so above its chord: at most
+      ``dt (v - v_0) / 2 <= dt (v - vel) / 2``. Where it
       rises from ``acc <= 0`` the acceleration is at least ``acc``, so the
       velocity is above the line ``vel + acc t``: at most
       ``dt (-vel - acc dt / 2)``, and at most ``v dt``; the smaller of the
@@ -227,6 +227,12 @@ def _rebound_velocity(side: Side, dt, pos, vel, acc):
     time, float32, 4 Hz, session 43; ``m - 1`` itself, a second use of the
     certificate's division by ``j_dn``, split the program into 18 more
     kernels and cost as much).
+
+    Where the floor cannot keep the velocity there (the state is already
+    below it), or the room comes out negative (moving fast toward the limit,
+    close to it; the floor then keeps the velocity at or above 0), this is a
+    fallback, not a bound: the opposite side's own certificates keep such
+    states.
 
     The overshooting return (:func:`_overshoot_floor`, one step where it
     applies) fits the same count: its trough lies inside that step (so the

@@ -307,13 +307,15 @@ def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
     assert (lo1 <= hi1).all(), hi1 - lo1
 
 
-# A 1 Hz iiwa state (joint 0) of a random rollout where the residual is not
-# monotone in x (ranges' module docstring): the position certificates' part
-# rises past the acceptance level near x = -1.7845 and falls back below it by
-# -1.78425 (a certificate's step count changes), and the root finder
-# returns the root above that rejected sliver.
-NON_MONOTONE_STATE = (2.283528304559177, 0.63686315554948003, 0.98393003163016779)
-SLIVER = (-1.7845, -1.7844)  # setpoints inside the range that the residual rejects
+# A 1 Hz iiwa state (joint 1) of a random rollout where the residual is not
+# monotone in x (ranges' module docstring): it rises past the acceptance
+# level at x = -3.06901 and falls back below it by -3.06794, and the Illinois
+# root finder returns the root above that rejected sliver. (Found by a scan
+# of 3840 rollout states in session 43: the tighter rebound velocity accepts
+# session 15's sliver state, joint 0 near x = -1.7845, throughout.)
+NON_MONOTONE_JOINT = 1
+NON_MONOTONE_STATE = (0.7142182178124551, 1.30219038237072, 1.5999949471916388)
+SLIVER = (-3.0687, -3.0680)  # setpoints inside the range that the residual rejects
 
 
 @pytest.mark.parametrize("weights", ["illinois", None])
@@ -330,7 +332,7 @@ def test_a_range_over_a_rejected_sliver_lies_inside_exact_and_leads_on(weights):
     here; its range is checked the same way, its ends only."""
     from jaxsafe import certificates, tolerances
 
-    dt, j = 1.0, 0
+    dt, j = 1.0, NON_MONOTONE_JOINT
     limits = js.JointLimits.iiwa7(dt)
     one = js.JointLimits(**{k: np.asarray(v)[j] for k, v in vars(limits).items()})
     solver = js.Solver(iterations=None if weights is None else 14, weights=weights,

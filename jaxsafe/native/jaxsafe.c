@@ -208,8 +208,8 @@ static double js_rebound_excursion(double b, double b_other, double j_up, double
 /* certificates.REBOUND_RAMP_WEIGHT: the opposite stop's ramp counts half its
  * steps at full speed in the rebound velocity's travel (js_rebound_velocity). */
 #define JS_REBOUND_RAMP_WEIGHT 0.5
-/* certificates.CROSSING_CHORD_WEIGHT: the crossing interval's travel, given the
- * velocity where it starts, is at most the chord's (js_rebound_velocity). */
+/* certificates.CROSSING_CHORD_WEIGHT: the crossing interval's travel is at most
+ * half the interval at full speed less half of v_c dt (js_rebound_velocity). */
 #define JS_CROSSING_CHORD_WEIGHT 0.5
 
 /* certificates._make_side */
