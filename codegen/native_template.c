@@ -103,6 +103,7 @@ static void js_make_side(double p_lim, double p_opp, double v_lim, double v_opp,
     double n_r = ceil(-a_min / j_up), ramp = JS_REBOUND_RAMP_WEIGHT * ceil(brake_opp / j_up);
     s->rebound_lin = dt * (JS_CROSSING_CHORD_WEIGHT + n_r + ramp);
     s->jerk = j_dn / dt;
+    s->dt_over_j_dn = dt / j_dn;
 }
 
 /* certificates.sides: fits(scale) */
@@ -159,7 +160,7 @@ int jaxsafe_prepare(const jaxsafe_limits *f, double dt, jaxsafe_prepared *out) {
 static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, double pos,
                                          double vel, double acc) {
     if (s->p_finite == 0.0) return s->v_opp;
-    double p_c = pos + js_max(acc, 0.0) * js_min(vel, 0.0) * (dt / s->j_dn);
+    double p_c = pos + js_max(acc, 0.0) * js_min(vel, 0.0) * s->dt_over_j_dn; /* hoisted */
     double v_c = vel + dt * js_min(acc, 0.0);
     double room = js_max(p_c - (s->p_lim - s->p_scale) + JS_CROSSING_CHORD_WEIGHT * dt * v_c, 0.0);
     double lin = s->rebound_lin;

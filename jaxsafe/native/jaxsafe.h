@@ -71,6 +71,7 @@ typedef struct {
                            + ceil(-a_min / j_up) + REBOUND_RAMP_WEIGHT ceil(brake_opp / j_up)),
                            both weights 0.5 */
     double jerk;        /* _position_certificate_peak's jerk = j_dn / dt */
+    double dt_over_j_dn; /* _rebound_velocity's dt / j_dn */
 } jaxsafe_side;
 
 /* Everything that depends only on one joint's limits and dt, computed once. */
