@@ -126,7 +126,6 @@ def test_overshooting_step_ends_at_or_below_velocity_zero():
     assert (v_end[past] <= ROUNDING * np.asarray(side.v_lim - side.v_opp)[past]).all()
 
 
-
 # Steps of the velocity certificate's tail from a positive setpoint until it
 # is back at 0 (ramp, crossing and return: at most 1 / 0.2 steps each at
 # jerk factor 0.2), and of the opposite side's ramp to its brake floor.
@@ -204,8 +203,8 @@ def _return_rebound(side, dt, pos, vel, acc):
 @pytest.mark.parametrize("freq", [1.0, 2.5, 4.0, 10.0])
 @pytest.mark.parametrize("path", ["tail", "return"])
 def test_rebound_velocity_leaves_the_opposite_stop_room(freq, path):
-    """Wherever a rebound keeps the rebound velocity ``-v`` of the state it
-    starts from (the floors keep it there), it and the opposite side's stop
+    """Wherever a rebound keeps the rebound velocity ``-v`` its floor was
+    computed with (the floors keep it there), it and the opposite side's stop
     at its brake floor stay above the opposite position limit (exact
     interval minima and the hold's closed-form lowest point): the travel
     bound of :func:`jaxsafe.certificates._rebound_velocity` (chord credit,
