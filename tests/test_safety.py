@@ -109,14 +109,24 @@ def test_float32_start_at_rest_inside_the_margin_band_is_safe(freq):
 CAMPAIGN_REPLAYS = ["12:933", "0:668", "12:3175", "6:88", "2:785", "13:390", "8:7", "4:318"]
 
 
-def test_float32_campaign_replays_are_safe():
-    """Each replay's robot, with the limits, start and actions it had in its
-    chunk; all of them rolled out side by side in one batch."""
+def _campaign():
+    """``benchmarks/safety_campaign.py``, imported on first use (it sets XLA
+    flags and float64 at import, so not at this module's import)."""
+    import importlib
     import pathlib
     import sys
 
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from safety_campaign import draw_chunk, run_chunk
+    bench = str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks")
+    if bench not in sys.path:
+        sys.path.insert(0, bench)
+    return importlib.import_module("safety_campaign")
+
+
+def test_float32_campaign_replays_are_safe():
+    """Each replay's robot, with the limits, start and actions it had in its
+    chunk; all of them rolled out side by side in one batch."""
+    sc = _campaign()
+    draw_chunk, run_chunk = sc.draw_chunk, sc.run_chunk
 
     specs = [tuple(int(x) for x in spec.split(":")) for spec in CAMPAIGN_REPLAYS]
     batch = []  # (limits, dt, pos0, actions) of each replay's robot
@@ -147,11 +157,8 @@ MOVING_START_EXCESS = 1e-4
 
 
 def test_moving_start_replays_degrade_gracefully():
-    import pathlib
-    import sys
-
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from safety_campaign import draw_chunk, draw_start, run_chunk
+    sc = _campaign()
+    draw_chunk, draw_start, run_chunk = sc.draw_chunk, sc.draw_start, sc.run_chunk
 
     batch = []
     for spec in MOVING_REPLAYS:
@@ -174,11 +181,8 @@ def test_moving_start_replays_degrade_gracefully():
 
 
 def test_campaign_draw_of_selected_robots_is_their_part_of_the_whole_chunk():
-    import pathlib
-    import sys
-
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from safety_campaign import draw_chunk
+    sc = _campaign()
+    draw_chunk = sc.draw_chunk
 
     whole = draw_chunk(3, 64, 50, np.float32)
     robots = np.array([5, 17, 63])
@@ -194,11 +198,8 @@ def test_campaign_shared_limits_are_one_row_for_the_whole_chunk():
     (constant over the batch, so the range may take the joint-major layout);
     start positions, actions and the info stay per robot, and a replay's
     selected robots get the whole chunk's draws."""
-    import pathlib
-    import sys
-
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from safety_campaign import draw_chunk
+    sc = _campaign()
+    draw_chunk = sc.draw_chunk
 
     limits, dt, pos0, acts, info = draw_chunk(4, 64, 30, np.float64, shared=True)
     assert np.shape(dt) == (1, 1)
@@ -512,11 +513,8 @@ def test_campaign_at_long_steps_keeps_every_limit_without_dead_ends():
     travel bound). Random asymmetric limits, jerk factor 0.2 to 1, random,
     bang-bang and constant actions from rest, every interval checked exactly:
     no excess past the float64 guarantee, no empty range, no flag."""
-    import pathlib
-    import sys
-
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from safety_campaign import GUARANTEE, campaign
+    sc = _campaign()
+    GUARANTEE, campaign = sc.GUARANTEE, sc.campaign
 
     out = campaign(256 * 7 * 300, 256, 300, np.float64, 11, freqs=(1.0, 5.0))
     assert out["freqs"] == [1.0, 5.0]
@@ -525,11 +523,8 @@ def test_campaign_at_long_steps_keeps_every_limit_without_dead_ends():
 
 
 def test_campaign_frequency_range_is_drawn_and_validated():
-    import pathlib
-    import sys
-
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "benchmarks"))
-    from safety_campaign import _parse_freqs, draw_chunk
+    sc = _campaign()
+    _parse_freqs, draw_chunk = sc._parse_freqs, sc.draw_chunk
 
     info = draw_chunk(5, 64, 10, np.float64, freqs=(2.0, 3.0))[4]
     assert ((info["freq"] >= 2.0) & (info["freq"] <= 3.0)).all()
