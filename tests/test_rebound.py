@@ -32,13 +32,19 @@ ROUNDING = 1e-12
 BELOW = 1e-6
 
 
-def _sides_and_states(freq, seed, n=4096):
+def _upper_side(freq, seed, shape):
+    """The upper side of random limits at ``freq``, broadcast to ``shape``,
+    its dt, and a generator seeded alike for the states."""
     dt = 1.0 / freq
     limits = random_limits(seed, 7, dt)
     upper, _ = C.sides(limits, jnp.asarray(dt), jnp.float64)
-    rng = np.random.default_rng(seed)
-    shape = (n, 7)
     side = jax.tree_util.tree_map(lambda f: jnp.broadcast_to(f, shape), upper)
+    return side, dt, np.random.default_rng(seed)
+
+
+def _sides_and_states(freq, seed, n=4096):
+    shape = (n, 7)
+    side, dt, rng = _upper_side(freq, seed, shape)
     acc = rng.uniform(0.0, 1.0, shape) * np.asarray(side.a_max)
     # the floor and a velocity above it (the certificate's states: the velocity
     # is at least the floor before the crossing interval)
@@ -210,13 +216,8 @@ def test_rebound_velocity_leaves_the_opposite_stop_room(freq, path):
     bound of :func:`jaxsafe.certificates._rebound_velocity` (chord credit,
     half the ramp). Checked on the velocity certificate's tail and on the
     return certificate, from random states near that limit."""
-    dt = 1.0 / freq
-    seed = int(8 * freq) + (path == "return")
-    limits = random_limits(seed, 7, dt)
-    upper, _ = C.sides(limits, jnp.asarray(dt), jnp.float64)
-    rng = np.random.default_rng(seed)
     shape = (4096, 7)
-    side = jax.tree_util.tree_map(lambda f: jnp.broadcast_to(f, shape), upper)
+    side, dt, rng = _upper_side(freq, int(8 * freq) + (path == "return"), shape)
     f = {k: np.asarray(v) for k, v in side._asdict().items()}
     p_min = f["p_lim"] - f["p_scale"]
     pos = p_min + rng.uniform(0.0, 0.5, shape) * f["p_scale"]
