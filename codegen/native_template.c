@@ -161,7 +161,7 @@ static inline double js_rebound_velocity(const jaxsafe_side *s, double dt, doubl
                                          double vel, double acc) {
     if (s->p_finite == 0.0) return s->v_opp;
     double p_c = pos + js_max(acc, 0.0) * js_min(vel, 0.0) * s->dt_over_j_dn; /* hoisted */
-    double v_c = vel + dt * js_min(acc, 0.0);
+    double v_c = vel + 0.5 * dt * js_min(acc, 0.0); /* the line vel + acc t's mean */
     double room = js_max(p_c - (s->p_lim - s->p_scale) + JS_CROSSING_CHORD_WEIGHT * dt * v_c, 0.0);
     double lin = s->rebound_lin;
     double speed = 2.0 * room / (lin + sqrt(lin * lin + 2.0 * room / s->brake_opp));

@@ -176,8 +176,8 @@ def sides(limits: JointLimits, dt, dtype) -> tuple[Side, Side]:
 # velocity's travel (the straight ramp's bound, :func:`_rebound_velocity`).
 REBOUND_RAMP_WEIGHT = 0.5
 # The crossing interval's travel is at most half the interval at full speed,
-# less half of v_c dt, v_c = vel + dt min(acc, 0) from the state it starts
-# at (its chord, or the mean of two bounds: :func:`_rebound_velocity`).
+# less half of v_c dt, v_c = vel + dt min(acc, 0) / 2 from the state it
+# starts at (its chord, or the mean of two bounds: :func:`_rebound_velocity`).
 CROSSING_CHORD_WEIGHT = 0.5
 
 
@@ -202,8 +202,11 @@ def _rebound_velocity(side: Side, dt, pos, vel, acc):
       rises from ``acc <= 0`` the acceleration is at least ``acc``, so the
       velocity is above the line ``vel + acc t``: at most
       ``dt (-vel - acc dt / 2)``, and at most ``v dt``; the smaller of the
-      two is at most their mean, below ``dt (v - vel - acc dt) / 2``. So at
-      most ``dt (v - v_c) / 2``, ``v_c = vel + dt min(acc, 0)``;
+      two is at most their mean, ``dt (v - vel - acc dt / 2) / 2``. So at
+      most ``dt (v - v_c) / 2``, ``v_c = vel + dt min(acc, 0) / 2`` (until
+      session 44 ``vel + dt min(acc, 0)``, lower: also valid, but after a
+      strong brake it could drive the room negative, into the fallback
+      below);
     * the careful return (at most ``n_r = ceil(-a_min / j_up)`` steps) at
       speeds up to ``v``: at most ``v dt n_r``;
     * the opposite side's stop from the return's end, at velocity ``>= -v``
@@ -243,7 +246,7 @@ def _rebound_velocity(side: Side, dt, pos, vel, acc):
     the count here.
     """
     p_c = pos + jnp.maximum(acc, 0.0) * jnp.minimum(vel, 0.0) * (dt / side.j_dn)
-    v_c = vel + dt * jnp.minimum(acc, 0.0)
+    v_c = vel + 0.5 * dt * jnp.minimum(acc, 0.0)  # the line vel + acc t's mean
     room = jnp.maximum(p_c - (side.p_lim - side.p_scale) + CROSSING_CHORD_WEIGHT * dt * v_c, 0.0)
     steps = (CROSSING_CHORD_WEIGHT + jnp.ceil(-side.a_min / side.j_up)
              + REBOUND_RAMP_WEIGHT * jnp.ceil(side.brake_opp / side.j_up))

@@ -308,15 +308,17 @@ def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
     assert (lo1 <= hi1).all(), hi1 - lo1
 
 
-# A 1 Hz iiwa state (joint 1) of a random rollout where the residual is not
-# monotone in x (ranges' module docstring): it rises past the acceptance
-# level at x = -3.06901 and falls back below it by -3.06794, and the Illinois
-# root finder returns the root above that rejected sliver. (Found by a scan
-# of 3840 rollout states in session 43: the tighter rebound velocity accepts
-# session 15's sliver state, joint 0 near x = -1.7845, throughout.)
-NON_MONOTONE_JOINT = 1
-NON_MONOTONE_STATE = (0.7142182178124551, 1.30219038237072, 1.5999949471916388)
-SLIVER = (-3.0687, -3.0680)  # setpoints inside the range that the residual rejects
+# A 1 Hz iiwa state (joint 4) of a random rollout where the residual is not
+# monotone in x (ranges' module docstring): it is above the acceptance level
+# from x = -4.61176 to at least -4.60937, below it again at the Illinois
+# root finder's end -4.60817 (above that rejected sliver). Found by a scan of
+# 3 x 3840 rollout states (random 1 Hz actions, seeds 0 to 2) in session 44:
+# the crossing interval's tighter travel bound accepts session 43's sliver
+# (joint 1 near x = -3.0687) throughout, as session 43's bound did session
+# 15's (joint 0 near x = -1.7845).
+NON_MONOTONE_JOINT = 4
+NON_MONOTONE_STATE = (1.3416771748897283, 0.45017557089592364, 5.540506828884228)
+SLIVER = (-4.6117, -4.6094)  # setpoints inside the range that the residual rejects
 
 
 @pytest.mark.parametrize("weights", ["illinois", None])
