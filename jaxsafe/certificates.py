@@ -235,7 +235,9 @@ def _rebound_velocity(side: Side, dt, pos, vel, acc):
     below it), or the room comes out negative (moving fast toward the limit,
     close to it; the floor then keeps the velocity at or above 0), this is a
     fallback, not a bound: the opposite side's own certificates keep such
-    states.
+    states. That is verified only on the states the range reaches from rest;
+    session 44's chattering continuation (README) reached states where it
+    fails.
 
     The overshooting return (:func:`_overshoot_floor`, one step where it
     applies) fits the same count: its trough lies inside that step (so the

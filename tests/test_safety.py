@@ -310,12 +310,13 @@ def test_narrow_ranges_near_a_position_limit_lie_inside_exact_and_lead_on():
 
 # A 1 Hz iiwa state (joint 4) of a random rollout where the residual is not
 # monotone in x (ranges' module docstring): it is above the acceptance level
-# from x = -4.61176 to at least -4.60937, below it again at the Illinois
-# root finder's end -4.60817 (above that rejected sliver). Found by a scan of
+# from x = -4.61194 (where the default range ends) to -4.60894, and accepted
+# again up to the Illinois root finder's end -4.60817. Found by a scan of
 # 3 x 3840 rollout states (random 1 Hz actions, seeds 0 to 2) in session 44:
-# the crossing interval's tighter travel bound accepts session 43's sliver
-# (joint 1 near x = -3.0687) throughout, as session 43's bound did session
-# 15's (joint 0 near x = -1.7845).
+# the crossing interval's tighter travel bound accepts session 43's pinned
+# sliver points (joint 1, -3.0687 and -3.0680; a sliver about 6e-6 wide
+# remains near -3.06794), as session 43's bound did session 15's (joint 0
+# near x = -1.7845).
 NON_MONOTONE_JOINT = 4
 NON_MONOTONE_STATE = (1.3416771748897283, 0.45017557089592364, 5.540506828884228)
 SLIVER = (-4.6117, -4.6094)  # setpoints inside the range that the residual rejects
