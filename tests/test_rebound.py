@@ -171,12 +171,11 @@ def _tail_rebound(side, dt, pos, vel, acc):
     below = done = jnp.zeros(pos.shape, bool)
     for _ in range(TAIL_STEPS):
         nxt = C.velocity_tail(side, dt, pos, vel, acc)
+        ext = interval_extrema(pos, vel, acc, nxt, dt)
         crossing = ~below & (nxt < 0)
-        before = jnp.where(below | crossing, before, jnp.minimum(
-            before, interval_extrema(pos, vel, acc, nxt, dt).pos_min))
+        before = jnp.where(below | crossing, before, jnp.minimum(before, ext.pos_min))
         v_floor = jnp.where(crossing, C._rebound_velocity(side, dt, pos, vel, acc), v_floor)
         low, v_low = jnp.where(crossing, pos, low), jnp.where(crossing, vel, v_low)
-        ext = interval_extrema(pos, vel, acc, nxt, dt)
         track = (below | crossing) & ~done
         low = jnp.where(track, jnp.minimum(low, ext.pos_min), low)
         v_low = jnp.where(track, jnp.minimum(v_low, ext.vel_min), v_low)
