@@ -6,6 +6,7 @@ acceleration and jerk limits at every instant (Kiemel & Kroeger, ICRA 2021,
 with continuous-time guarantees).
 """
 
+from jaxsafe.chatter import chatter_acceleration_range, chatter_acceleration_range_with_status
 from jaxsafe.kinematics import IntervalExtrema, interpolate, interval_extrema, step
 from jaxsafe.limits import JointLimits
 from jaxsafe.lookahead import lookahead_acceleration_range, lookahead_acceleration_range_with_status
@@ -29,6 +30,8 @@ __all__ = [
     "safe_acceleration_range",
     "safe_acceleration_range_with_status",
     "lookahead_acceleration_range",
+    "chatter_acceleration_range",
+    "chatter_acceleration_range_with_status",
     "lookahead_acceleration_range_with_status",
     "safe_velocity_range",
     "safe_position_range",
