@@ -25,6 +25,9 @@ cubic position, in float64 even for float32 rollouts), counting empty ranges,
 non-finite outputs and flagged states. Prints a table and writes
 ``benchmarks/results/safety_campaign_<dtype>_<machine>.json`` and ``.md``
 with the ten worst cases, each replayable by ``--replay SEED:ROBOT``.
+``--range chatter`` rolls the robots through
+``jaxsafe.chatter_acceleration_range`` instead (float64 only; results named
+``..._chatter``).
 """
 
 from __future__ import annotations
@@ -196,11 +199,17 @@ def _float64(limits, dt):
     return jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), limits), dt.astype(jnp.float64)
 
 
-def _check_step(limits, dt, lim64, dt64, carry, action):
-    """One decision step of every robot: range, setpoint, exact checks."""
+# --range: which range the robots follow (both take and return the same).
+RANGES = {"base": js.safe_acceleration_range_with_status,
+          "chatter": js.chatter_acceleration_range_with_status}
+
+
+def _check_step(limits, dt, lim64, dt64, carry, action, which: str = "base"):
+    """One decision step of every robot: range (``RANGES[which]``), setpoint,
+    exact checks."""
     ((p, v, a, p_err, v_err), (p64, v64, a64, p64_lo, v64_lo), worst, worst_local, counts,
      flags) = carry
-    lo, hi, status = js.safe_acceleration_range_with_status(limits, dt, p, v, a)
+    lo, hi, status = RANGES[which](limits, dt, p, v, a)
     flags = _record_flags(flags, status, (p, v, a))
     a_next = js.action_to_acceleration(action, lo, hi)
     p1, v1, p_err, v_err = step_compensated(p, v, a, a_next, dt, p_err, v_err)
@@ -270,18 +279,20 @@ def _summary(carry):
     return worst, worst_local.reshape(2, -1).max(1), counts, flags._replace(last=None)
 
 
-@jax.jit
-def run_chunk(limits, dt, pos0, acts, vel0=None, acc0=None):
+@functools.partial(jax.jit, static_argnames="which")
+def run_chunk(limits, dt, pos0, acts, vel0=None, acc0=None, which: str = "base"):
     """Roll out and check; per robot-joint worst violations and counts.
     Starts at rest at ``pos0`` unless ``vel0``, ``acc0`` are given."""
     lim64, dt64 = _float64(limits, dt)
-    carry, _ = jax.lax.scan(lambda c, act: (_check_step(limits, dt, lim64, dt64, c, act), None),
+    carry, _ = jax.lax.scan(lambda c, act: (_check_step(limits, dt, lim64, dt64, c, act, which),
+                                            None),
                             _initial_carry(pos0, vel0, acc0), acts)
     return _summary(carry)
 
 
-@functools.partial(jax.jit, static_argnames="steps")
-def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None, acc0=None):
+@functools.partial(jax.jit, static_argnames=("steps", "which"))
+def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None, acc0=None,
+                     which: str = "base"):
     """:func:`run_chunk` with the actions drawn on the device, step by step."""
 
     def draw(key, t):  # one robot's 7 uniform and 7 switching draws at step t
@@ -293,7 +304,7 @@ def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None
         rand = 2.0 * u[:, 0] - 1.0
         bang = jnp.where(u[:, 1] < gen.switch_p, -bang, bang)
         action = jnp.where(gen.mode == 0, rand, jnp.where(gen.mode == 1, bang, gen.const))
-        return (_check_step(limits, dt, lim64, dt64, carry, action), bang), None
+        return (_check_step(limits, dt, lim64, dt64, carry, action, which), bang), None
 
     lim64, dt64 = _float64(limits, dt)
 
@@ -303,9 +314,10 @@ def run_chunk_device(limits, dt, pos0, gen: DeviceActions, steps: int, vel0=None
 
 
 def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select=None,
-         start: str = "rest", shared: bool = False, freqs: tuple = FREQS):
-    """Draw chunk ``seed`` and check it; ``select`` (an index array) keeps only
-    those robots, with the actions they had in the whole chunk (replay).
+         start: str = "rest", shared: bool = False, freqs: tuple = FREQS, which: str = "base"):
+    """Draw chunk ``seed`` and check it (robots following ``RANGES[which]``);
+    ``select`` (an index array) keeps only those robots, with the actions they
+    had in the whole chunk (replay).
     ``info["moving"]``: how many joints start moving (``start="moving"``);
     ``shared``: one limit set and dt for the chunk (:func:`_draw_robots`)."""
     sel = (lambda tree: tree) if select is None else (lambda tree: jax.tree_util.tree_map(
@@ -320,13 +332,14 @@ def _run(seed: int, robots: int, steps: int, dtype, device_actions: bool, select
         vel0, acc0 = draw_start(seed, limits, dt, pos0, robots, select)
         info["moving"] = int(((vel0 != 0) | (acc0 != 0)).sum())
     if device_actions:
-        return run_chunk_device(limits, dt, pos0, gen, steps, vel0, acc0), info
-    return run_chunk(limits, dt, pos0, jnp.asarray(acts), vel0, acc0), info
+        return run_chunk_device(limits, dt, pos0, gen, steps, vel0, acc0, which=which), info
+    return run_chunk(limits, dt, pos0, jnp.asarray(acts), vel0, acc0, which=which), info
 
 
 def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
              device_actions: bool = False, max_seconds: float = np.inf, progress=None,
-             start: str = "rest", shared: bool = False, freqs: tuple = FREQS):
+             start: str = "rest", shared: bool = False, freqs: tuple = FREQS,
+             which: str = "base"):
     """Check chunks until ``joint_steps`` (or, after a chunk, until ``max_seconds``
     have passed: then fewer, as reported); ``progress(dict)`` after each chunk;
     ``shared``: one limit set and dt per chunk (:func:`_draw_robots`)."""
@@ -342,7 +355,7 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
     for c in range(chunks):
         seed = seed0 + c
         out, info = _run(seed, robots, steps, dtype, device_actions, start=start, shared=shared,
-                         freqs=freqs)
+                         freqs=freqs, which=which)
         moving += info.get("moving", 0)
         worst, local, counts, flags = jax.device_get(out)
         worst_all = np.maximum(worst_all, worst.reshape(4, -1).max(1))
@@ -370,7 +383,7 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
         if elapsed > max_seconds:
             break
     seconds = time.perf_counter() - t0
-    return {"start": start, "limits": "shared" if shared else "random",
+    return {"range": which, "start": start, "limits": "shared" if shared else "random",
             "moving_joints": moving, "joint_steps": done * per_chunk,
             "chunks": done, "robots": robots, "freqs": list(freqs),
             "steps": steps, "dtype": np.dtype(dtype).name, "seconds": seconds,
@@ -384,7 +397,8 @@ def campaign(joint_steps: float, robots: int, steps: int, dtype, seed0: int,
 
 
 def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = False,
-           start: str = "rest", shared: bool = False, freqs: tuple = FREQS) -> None:
+           start: str = "rest", shared: bool = False, freqs: tuple = FREQS,
+           which: str = "base") -> None:
     """One robot of a chunk again. With ``shared``, alone it runs the flat
     layout, whose rounding may differ from the joint-major layout's of the
     whole chunk, so a flag may not recur (seen: a flagged robot of the
@@ -392,7 +406,7 @@ def replay(spec: str, robots: int, steps: int, dtype, device_actions: bool = Fal
     seed, robot = (int(x) for x in spec.split(":"))
     (worst, _, counts, _), info = _run(seed, robots, steps, dtype, device_actions,
                                     select=np.array([robot]), start=start, shared=shared,
-                                    freqs=freqs)
+                                    freqs=freqs, which=which)
     print(f"seed {seed} robot {robot}: {info['freq'][robot]:.3f} Hz, "
           f"mode {MODES[int(info['mode'][robot])]}, jerk factors {info['jerk_factor'][robot]}")
     for k, name in enumerate(FIELDS):
@@ -435,6 +449,9 @@ def main(argv=None) -> int:
                              "chunk for all its robots (the joint-major layout)")
     parser.add_argument("--freqs", default=f"{FREQS[0]:g},{FREQS[1]:g}",
                         help="LO,HI: prediction frequencies (Hz), log-uniform between them")
+    parser.add_argument("--range", choices=sorted(RANGES), default="base",
+                        help="the range the robots follow: jaxsafe.safe_acceleration_range "
+                        "(base) or jaxsafe.chatter_acceleration_range (float64 only)")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
     shared = args.limits == "shared"
@@ -442,19 +459,20 @@ def main(argv=None) -> int:
     dtype = np.dtype(args.dtype).type
     if args.replay:
         replay(args.replay, args.robots, args.steps, dtype, args.device_actions, args.start,
-               shared, freqs)
+               shared, freqs, args.range)
         return 0
     out = campaign(args.joint_steps, args.robots, args.steps, dtype, args.seed,
                    args.device_actions, args.max_seconds,
                    progress=lambda d: print(json.dumps(d), flush=True), start=args.start,
-                   shared=shared, freqs=freqs)
+                   shared=shared, freqs=freqs, which=args.range)
     info = machine()
     out["machine"] = info
     start_line = ("Start: at rest at a random position inside the limits." if args.start == "rest"
                   else f"Start: moving (`--start moving`): {out['moving_joints']} of "
                   f"{out['chunks'] * out['robots'] * N_JOINTS} joints start at a random velocity "
                   "and acceleration whose status is OK, the others at rest.")
-    lines = [f"# Safety campaign ({out['dtype']})", "", f"Machine: {info}", "",
+    title = "" if args.range == "base" else f", {args.range} range"
+    lines = [f"# Safety campaign ({out['dtype']}{title})", "", f"Machine: {info}", "",
              f"joint-steps checked: {out['joint_steps']:.3e} in {out['seconds']:.1f} s "
              f"({out['chunks']} chunks of {out['robots']} robots x 7 joints x {out['steps']} "
              f"steps; {freqs[0]:g}-{freqs[1]:g} Hz, jerk factor 0.2-1.0, random asymmetric limits"
@@ -480,6 +498,7 @@ def main(argv=None) -> int:
               f"{' --device-actions' if out['actions'] == 'device' else ''}"
               f"{' --start moving' if args.start == 'moving' else ''}"
               f"{' --limits shared' if shared else ''}"
+              f"{'' if args.range == 'base' else f' --range {args.range}'}"
               f"{'' if freqs == FREQS else f' --freqs {args.freqs}'}`):", ""]
     lines += [f"- {c['fraction']:.3e} ({c['field']}), replay {c['replay']}"
               for c in out["worst_cases"]]
@@ -491,7 +510,8 @@ def main(argv=None) -> int:
                   f"{f['status']} |" for f in out["flagged"]]
     text = "\n".join(lines) + "\n"
     print(text)
-    tag = ((args.tag or info["platform"]) + ("_moving" if args.start == "moving" else "")
+    tag = ((args.tag or info["platform"]) + ("" if args.range == "base" else f"_{args.range}")
+           + ("_moving" if args.start == "moving" else "")
            + ("_shared" if shared else "")
            + ("" if freqs == FREQS else f"_{freqs[0]:g}to{freqs[1]:g}hz"))
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -7,7 +7,9 @@ jaxsafe's own range (float64). For each sampled (state, joint) the exact range
 is computed by the LP oracle in ``tests/oracle.py`` (an outer bound of the
 exact set, see its docstring). Reports median, 10th percentile and minimum of
 ``(hi - lo) / (hi_exact - lo_exact)`` (``--lookahead``: of
-``jaxsafe.lookahead_acceleration_range`` on the same states) and the largest amount by which either
+``jaxsafe.lookahead_acceleration_range`` on the same states; ``--chatter``: of
+``jaxsafe.chatter_acceleration_range`` on states of its own rollouts, with the
+base range's ratio on those states beside it) and the largest amount by which either
 end lies outside the exact range (should be 0 up to the oracle's tolerance).
 Also splits the rated states by how the exact ends are reached (the
 "smooth" columns, :func:`alternations`): the certificates of ``jaxsafe.certificates``
@@ -54,7 +56,10 @@ SLACK_CHECK_WIDTH = 1e-2  # rad/s^2
 SLACK_CHECK_FACTOR = 100.0
 
 
-def sample_states(freq: float, n: int, seed: int):
+def sample_states(freq: float, n: int, seed: int, safe_range=None):
+    """``(limits, [(joint, pos, vel, acc), ...])``: ``n`` states of iiwa
+    rollouts through ``safe_range`` (a ``*_with_status`` range function;
+    ``None``, the base range)."""
     dt = 1.0 / freq
     limits = js.JointLimits.iiwa7(dt)
     batch, steps = 16, int(max(8, min(10 * freq, 600)))
@@ -63,7 +68,9 @@ def sample_states(freq: float, n: int, seed: int):
     flips = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.15, (steps, batch // 2, 7))
     bang = jnp.cumprod(jnp.where(flips, -1.0, 1.0), axis=0)
     z = jnp.zeros((batch, 7))
-    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a))(jnp.concatenate([rand, bang], 1))
+    kw = {} if safe_range is None else {"safe_range": safe_range}
+    tr = jax.jit(lambda a: js.rollout(limits, dt, z, z, z, a, **kw))(
+        jnp.concatenate([rand, bang], 1))
     rng = np.random.default_rng(seed)
     t = rng.integers(1, steps, n)
     b = rng.integers(0, batch, n)
@@ -105,10 +112,18 @@ def alternations(seq, acc_max: float) -> int:
     return int(np.sum(np.sign(big[1:]) != np.sign(big[:-1])))
 
 
-def rate(freq: float, n: int, seed: int = 0, lookahead: bool = False) -> dict:
+RANGES = {"range": js.safe_acceleration_range, "lookahead": js.lookahead_acceleration_range,
+          "chatter": js.chatter_acceleration_range}
+
+
+def rate(freq: float, n: int, seed: int = 0, which: str = "range") -> dict:
+    """Width ratios of range ``which`` (a key of :data:`RANGES`) at ``freq``;
+    for ``chatter`` on states of its own rollouts, with the base range's
+    ratios on those states (``base_median``, ``base_p10``)."""
     dt = 1.0 / freq
-    limits, states = sample_states(freq, n, seed)
-    ratios, outside, failed, points = [], 0.0, 0, 0
+    own = js.chatter_acceleration_range_with_status if which == "chatter" else None
+    limits, states = sample_states(freq, n, seed, safe_range=own)
+    ratios, base_ratios, outside, failed, points = [], [], 0.0, 0, 0
     smooth = []  # per rated state: both exact ends need at most one alternation
     for j, p, v, a in states:
         lim = {k: float(np.asarray(val)[j]) for k, val in vars(limits).items()}
@@ -120,16 +135,20 @@ def rate(freq: float, n: int, seed: int = 0, lookahead: bool = False) -> dict:
         except ExactRangeError:  # the LP solver gave up on this state
             failed += 1
             continue
-        range_fn = js.lookahead_acceleration_range if lookahead else js.safe_acceleration_range
-        lo, hi = (float(x[j]) for x in range_fn(
-            limits, dt, np.full(7, p), np.full(7, v), np.full(7, a)))
+        state = (np.full(7, p), np.full(7, v), np.full(7, a))
+        lo, hi = (float(x[j]) for x in RANGES[which](limits, dt, *state))
         ratios.append((hi - lo) / (exact.hi - exact.lo))
+        if which == "chatter":
+            blo, bhi = (float(x[j]) for x in js.safe_acceleration_range(limits, dt, *state))
+            base_ratios.append((bhi - blo) / (exact.hi - exact.lo))
         outside = max(outside, hi - exact.hi, exact.lo - lo)
         smooth.append(max(alternations(exact.seq_lo, lim["acc_max"]),
                           alternations(exact.seq_hi, lim["acc_max"])) <= 1)
     r = np.asarray(ratios)
     rs = r[np.asarray(smooth, bool)]
-    return {"freq": freq, "rated": int(r.size), "oracle_failed": failed, "points": points,
+    base = {"base_median": float(np.median(base_ratios)),
+            "base_p10": float(np.percentile(base_ratios, 10))} if base_ratios else {}
+    return {**base, "freq": freq, "rated": int(r.size), "oracle_failed": failed, "points": points,
             "median": float(np.median(r)),
             "p10": float(np.percentile(r, 10)), "min": float(r.min()),
             "max_outside_exact": float(outside),
@@ -143,18 +162,22 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--states", type=int, default=60)
     parser.add_argument("--freqs", default="1,2.5,4,10,20,120")
-    parser.add_argument("--lookahead", action="store_true",
-                        help="rate jaxsafe.lookahead_acceleration_range instead")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--lookahead", action="store_true",
+                       help="rate jaxsafe.lookahead_acceleration_range instead")
+    which.add_argument("--chatter", action="store_true",
+                       help="rate jaxsafe.chatter_acceleration_range, on its own rollouts")
     parser.add_argument("--tag", default=None,
                         help="write tightness_TAG.md/.json (split long runs over processes)")
     args = parser.parse_args(argv)
+    which = "lookahead" if args.lookahead else "chatter" if args.chatter else "range"
     rows = []
     for f in (float(x) for x in args.freqs.split(",")):
         start = time.perf_counter()
-        rows.append(rate(f, args.states, lookahead=args.lookahead))
+        rows.append(rate(f, args.states, which=which))
         rows[-1]["seconds"] = time.perf_counter() - start
         print(rows[-1], flush=True)
-    what = "lookahead range" if args.lookahead else "range"
+    what = {"range": "range", "lookahead": "lookahead range", "chatter": "chatter range"}[which]
     lines = [f"# Tightness: jaxsafe {what} width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
              "Not rated: states whose exact range is a point (the oracle's width there is",
@@ -176,6 +199,12 @@ def main(argv=None) -> int:
                      f"{r['min']:.4f} | {r['max_outside_exact']:.2e} | "
                      f"{r['smooth_share']:.2f} | {fmt(r['smooth_median'])} | "
                      f"{fmt(r['smooth_p10'])} |")
+    if which == "chatter":
+        lines += ["", "The base range (jaxsafe.safe_acceleration_range) on the same states "
+                  "(the chatter range's rollouts):", "", "| freq Hz | base median | base p10 |",
+                  "|---|---|---|"]
+        lines += [f"| {r['freq']:g} | {r['base_median']:.4f} | {r['base_p10']:.4f} |"
+                  for r in rows]
     text = "\n".join(lines) + "\n"
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)

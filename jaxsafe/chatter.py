@@ -76,12 +76,15 @@ LEVEL_STEP = 1e-14
 # 1e-10 of the span, 10x inside the guarantee.
 LEVEL_CAP = 1e-10
 
-# Bisection steps: over [acc_min, acc_max] 52 halvings reach the float64
-# resolution of the setpoint (2^-52 of the span), where the excess (slope
-# about dt^2 / 6 per rad/s^2, as a fraction of the span) is resolved to
-# ~1e-16. The range's own ends need less: 40 leave them 1e-12 of the
-# acceleration span inside the exact boundary of what this certificate
-# accepts.
+# Bisection steps. The best park: over [acc_min, acc_max] 52 halvings reach
+# the float64 resolution of the setpoint (2^-52 of the span), so its excess
+# is exact to ~1e-16 of the span, well inside LEVEL_STEP, as the invariance
+# needs. The range's ends: 40 halvings leave them within 2^-40 of the
+# acceleration span of the boundary of what the certificate accepts. Regula
+# falsi was tried for both (session 45, 24 and 16 steps): at the ends it
+# stalls where the starting point sits at the level (an excess of -1e-14
+# against O(1) at the bound, so every chord lands next to the start), and
+# 1 Hz ranges closed to a point there.
 BEST_ITERATIONS = 52
 END_ITERATIONS = 40
 
@@ -182,8 +185,9 @@ def _park_chatter_parts(lim: _Limits, dt, pos, vel, acc, x):
 
 
 def _bisect(accept, good, bad, iterations: int):
-    """The accepted end of ``[good, bad]`` (``accept(good)`` assumed), after
-    ``iterations`` halvings; the returned point was accepted or is ``good``."""
+    """The accepted end of ``[good, bad]`` (``accept(good)`` assumed; either
+    order) after ``iterations`` halvings: the returned point was accepted or
+    is ``good``."""
 
     def body(_, carry):
         g, b = carry
@@ -197,23 +201,22 @@ def _bisect(accept, good, bad, iterations: int):
 def _best_park(lim: _Limits, dt, pos, vel, acc):
     """``(x0, m0)``: the setpoint whose park-and-chatter continuation has the
     least worst excess ``m0`` (a fraction of the span; <= 0 inside every
-    limit). The rising part minus the falling part rises with ``x``: its sign
-    change is bisected."""
-    def gap(x):
-        rising, falling = _park_chatter_parts(lim, dt, pos, vel, acc, x)
-        return rising - falling
-
-    lo, hi = lim.acc_min, lim.acc_max
+    limit). The rising part minus the falling part rises with ``x``; its sign
+    change is bisected (:data:`BEST_ITERATIONS` halvings), and the better of
+    the final bracket's two ends is returned, so ``m0`` is the excess of an
+    actual continuation, never below the least."""
+    def parts(x):
+        return _park_chatter_parts(lim, dt, pos, vel, acc, x)
 
     def body(_, carry):
         a, b = carry
         m = 0.5 * (a + b)
-        right = gap(m) >= 0
+        rising, falling = parts(m)
+        right = rising >= falling  # the best setpoint is at m or left of it
         return jnp.where(right, a, m), jnp.where(right, m, b)
 
-    a, b = jax.lax.fori_loop(0, BEST_ITERATIONS, body, (lo, hi))
-    ma = jnp.maximum(*_park_chatter_parts(lim, dt, pos, vel, acc, a))
-    mb = jnp.maximum(*_park_chatter_parts(lim, dt, pos, vel, acc, b))
+    a, b = jax.lax.fori_loop(0, BEST_ITERATIONS, body, (lim.acc_min, lim.acc_max))
+    ma, mb = jnp.maximum(*parts(a)), jnp.maximum(*parts(b))
     return jnp.where(ma <= mb, a, b), jnp.minimum(ma, mb)
 
 
@@ -281,10 +284,11 @@ def _chatter_with_status(limits, dt, pos, vel, acc):
         return jnp.maximum(_interval_excess(lim, dt, pos, vel, acc, x), m1) <= level
 
     parkable = (m0 <= LEVEL_CAP) & accept(x0)
-    hi = jnp.where(accept(lim.acc_max), lim.acc_max,
-                   _bisect(accept, x0, lim.acc_max, END_ITERATIONS))
-    lo = jnp.where(accept(lim.acc_min), lim.acc_min,
-                   _bisect(accept, x0, lim.acc_min, END_ITERATIONS))
+
+    def end(bound):
+        return jnp.where(accept(bound), bound, _bisect(accept, x0, bound, END_ITERATIONS))
+
+    hi, lo = end(lim.acc_max), end(lim.acc_min)
     base_lo, base_hi, base_status = _range_with_status(limits, dt, pos, vel, acc)
     lo = jax.lax.stop_gradient(jnp.where(parkable, lo, base_lo))
     hi = jax.lax.stop_gradient(jnp.where(parkable, hi, base_hi))
