@@ -37,9 +37,9 @@ Where the state is not parkable (a state this range does not reach from
 rest) the base range and its status are returned.
 
 Scope: float64 only (a ``ValueError`` otherwise); the ends are found by
-bisection, so the function is not differentiable (its ends carry no
-gradient: ``lax.stop_gradient``); use the base range where gradients
-matter. No C path. Tightness and cost: ``benchmarks/tightness.py
+bisection, so the function is not differentiable (differentiating it raises
+a ``TypeError`` rather than return a wrong zero); use the base range where
+gradients matter. No C path. Tightness and cost: ``benchmarks/tightness.py
 --chatter``, README "Chatter range".
 """
 
@@ -245,6 +245,19 @@ def _setup(limits, dt, pos, vel, acc):
     return dtype, _prepared(limits, shape, dtype), b(dt), b(pos), b(vel), b(acc)
 
 
+@jax.custom_jvp
+def _not_differentiable(x):
+    """The identity, whose derivative raises: the bisected ends carry no
+    gradient, and a silent zero would be wrong."""
+    return x
+
+
+@_not_differentiable.defjvp
+def _not_differentiable_jvp(primals, tangents):
+    raise TypeError("jaxsafe.chatter_acceleration_range is not differentiable (its ends are "
+                    "bisected); differentiate through jaxsafe.safe_acceleration_range instead")
+
+
 def chatter_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, acc):
     """Safe range of the next acceleration setpoint by the park-and-chatter
     certificate with one step of lookahead (module docstring), and a status.
@@ -256,7 +269,7 @@ def chatter_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, ac
     at most ``LEVEL_CAP`` of the span) and leads to a parkable state, and the
     status is OK; elsewhere the base range and status are returned.
     float64 only (``ValueError`` otherwise); works under ``jit`` and
-    ``vmap``; not differentiable (zero gradients).
+    ``vmap``; not differentiable (differentiating it raises ``TypeError``).
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
     dtype = _float_dtype(pos, vel, acc)
@@ -290,7 +303,7 @@ def _chatter_with_status(limits, dt, pos, vel, acc):
 
     hi, lo = end(lim.acc_max), end(lim.acc_min)
     base_lo, base_hi, base_status = _range_with_status(limits, dt, pos, vel, acc)
-    lo = jax.lax.stop_gradient(jnp.where(parkable, lo, base_lo))
-    hi = jax.lax.stop_gradient(jnp.where(parkable, hi, base_hi))
+    lo = _not_differentiable(jnp.where(parkable, lo, base_lo))
+    hi = _not_differentiable(jnp.where(parkable, hi, base_hi))
     status = jnp.where(parkable, jnp.int32(Status.OK), base_status)
     return lo, hi, status

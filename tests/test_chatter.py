@@ -143,3 +143,10 @@ def test_nonfinite_state_is_flagged_not_nan():
     assert int(status[2]) & js.Status.NONFINITE
     assert np.isfinite(np.asarray(lo)).all() and np.isfinite(np.asarray(hi)).all()
     assert (np.asarray(status)[[0, 1, 3, 4, 5, 6]] == js.Status.OK).all()
+
+
+def test_differentiating_raises_instead_of_a_silent_zero():
+    limits = js.JointLimits.iiwa7(1.0)
+    z = np.zeros(7)
+    with pytest.raises(TypeError, match="not differentiable"):
+        jax.grad(lambda p: js.chatter_acceleration_range(limits, 1.0, p, z, z)[1].sum())(z)
