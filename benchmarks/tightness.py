@@ -186,7 +186,8 @@ def main(argv=None) -> int:
              f"with at most one sign alternation (first {ALTERNATION_STEPS} setpoints above "
              f"{ALTERNATION_FLOOR:g} a_max,",
              "the oracle's least-variation continuation); the rest need an overshooting or",
-             "chattering continuation, which jaxsafe's certificates do not include.", "",
+             "chattering continuation, which the base range's certificates do not include"
+             + (" (the chatter range's does)." if which == "chatter" else "."), "",
              "| freq Hz | rated | point | oracle failed | median | p10 | min "
              "| max outside exact (rad/s^2) | smooth share | smooth median | smooth p10 |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]

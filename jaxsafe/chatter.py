@@ -25,22 +25,29 @@ parkable state, the continuation's own first setpoint is accepted (its next
 state is parkable: the same continuation, one step on), so the range is
 non-empty; and every accepted setpoint leads to a parkable state. So a
 rollout that starts parkable (every state at rest inside the limits is:
-``x = 0`` parks at once) stays safe forever, for any policy and from any
-state it reaches, without the "reached from rest" proviso of the base range
-(:mod:`jaxsafe.certificates`, "Why no dead ends"). The set of accepted
-setpoints is one interval: every constraint is convex in the state and the
-setpoints jointly (peaks of piecewise-polynomial motions that are linear in
-them), so the parkable states form a convex set, and the accepted setpoints
-are the preimage of a convex set under the affine step.
+``x = 0`` parks at once) stays parkable and inside the limits under any
+policy, without the "reached from rest" proviso of the base range
+(:mod:`jaxsafe.certificates`, "Why no dead ends"); in floating point, to
+within the levels below: where a rollout keeps taking ends that sit at the
+level, the level can rise by :data:`LEVEL_STEP` a step, and after about
+1e4 such steps it reaches :data:`LEVEL_CAP`, where the state is flagged
+:data:`~jaxsafe.Status.NOT_PARKABLE` (measured: 1.87e-12 of the span after
+400-step rollouts, README "Chatter range"). The set of accepted setpoints is
+one interval: every constraint is convex in the state and the setpoints
+jointly (peaks of piecewise-polynomial motions that are linear in them), so
+the parkable states form a convex set, and the accepted setpoints are the
+preimage of a convex set under the affine step.
 
-Where the state is not parkable (a state this range does not reach from
-rest) the base range and its status are returned.
+Where the state is not parkable (such as a start moving too fast to park)
+or not finite, the base range is returned, with the base status and
+``Status.NOT_PARKABLE`` set.
 
 Scope: float64 only (a ``ValueError`` otherwise); the ends are found by
 bisection, so the function is not differentiable (differentiating it raises
 a ``TypeError`` rather than return a wrong zero); use the base range where
-gradients matter. No C path. Tightness and cost: ``benchmarks/tightness.py
---chatter``, README "Chatter range".
+gradients matter. No C path. Tightness: ``benchmarks/tightness.py
+--chatter``; cost: ``benchmarks/lookahead_cost.py --ranges chatter``;
+README "Chatter range".
 """
 
 from __future__ import annotations
@@ -76,11 +83,20 @@ LEVEL_STEP = 1e-14
 # 1e-10 of the span, 10x inside the guarantee.
 LEVEL_CAP = 1e-10
 
+# A constraint that does not apply (a position limit of a continuous joint)
+# counts as this excess: inside its limit, and below any level.
+NO_CONSTRAINT = -1.0
+# Where one position limit is infinite, the other side's position excess is
+# measured in radians (a span of 1 rad) instead of as a fraction of a span.
+ONE_SIDED_POS_SPAN = 1.0
+
 # Bisection steps. The best park: over [acc_min, acc_max] 52 halvings reach
 # the float64 resolution of the setpoint (2^-52 of the span), so its excess
-# is exact to ~1e-16 of the span, well inside LEVEL_STEP, as the invariance
-# needs. The range's ends: 40 halvings leave them within 2^-40 of the
-# acceleration span of the boundary of what the certificate accepts. Regula
+# is resolved to the rounding of the parts themselves (slopes up to
+# acc_span / (dt jerk_span) per rad/s^2, which is O(1) for the iiwa's
+# limits), inside LEVEL_STEP, as the invariance needs. The range's ends: 40
+# halvings leave them within 2^-40 of the acceleration span of the boundary
+# of what the certificate accepts. Regula
 # falsi was tried for both (session 45, 24 and 16 steps): at the ends it
 # stalls where the starting point sits at the level (an excess of -1e-14
 # against O(1) at the bound, so every chord lands next to the start), and
@@ -106,39 +122,52 @@ class _Limits(NamedTuple):
     jerk_span: jax.Array
 
 
-def _prepared(limits: JointLimits, shape, dtype) -> _Limits:
+def _prepared(limits: JointLimits, shape: tuple[int, ...], dtype) -> _Limits:
+    """The limits cast to ``dtype`` and broadcast to ``shape``, with spans."""
     f = {k: jnp.broadcast_to(jnp.asarray(v, dtype), shape) for k, v in vars(limits).items()}
-    # A continuous joint (an infinite position limit) has no position
-    # constraint on that side; its span only scales the other side's.
-    finite_span = jnp.where(jnp.isfinite(f["pos_max"]) & jnp.isfinite(f["pos_min"]),
-                            f["pos_max"] - f["pos_min"], 1.0)
-    return _Limits(**f, pos_span=finite_span, vel_span=f["vel_max"] - f["vel_min"],
+    pos_span = jnp.where(jnp.isfinite(f["pos_max"]) & jnp.isfinite(f["pos_min"]),
+                         f["pos_max"] - f["pos_min"], ONE_SIDED_POS_SPAN)
+    return _Limits(**f, pos_span=pos_span, vel_span=f["vel_max"] - f["vel_min"],
                    acc_span=f["acc_max"] - f["acc_min"],
                    jerk_span=f["jerk_max"] - f["jerk_min"])
 
 
-def _worst(terms, shape):
+def _worst(terms: list, shape: tuple[int, ...]) -> jax.Array:
+    """Elementwise maximum of excess terms, each broadcast to ``shape``."""
     return jnp.max(jnp.stack([jnp.broadcast_to(t, shape) for t in terms]), axis=0)
 
 
-def _position_terms(lim: _Limits, lo, hi):
-    """Excess of a position range [lo, hi] over the position limits, as a
-    fraction of the span; none on an infinite side."""
-    above = jnp.where(jnp.isfinite(lim.pos_max), (hi - lim.pos_max) / lim.pos_span, -1.0)
-    below = jnp.where(jnp.isfinite(lim.pos_min), (lim.pos_min - lo) / lim.pos_span, -1.0)
+def _position_terms(lim: _Limits, lo: jax.Array, hi: jax.Array):
+    """``(above, below)``: the excess of a position range ``[lo, hi]`` (rad)
+    over ``pos_max`` and under ``pos_min``, as fractions of the span;
+    :data:`NO_CONSTRAINT` on an infinite side."""
+    above = jnp.where(jnp.isfinite(lim.pos_max), (hi - lim.pos_max) / lim.pos_span,
+                      NO_CONSTRAINT)
+    below = jnp.where(jnp.isfinite(lim.pos_min), (lim.pos_min - lo) / lim.pos_span,
+                      NO_CONSTRAINT)
     return above, below
 
 
-def _interval_excess(lim: _Limits, dt, pos, vel, acc, x):
-    """Worst excess of the interval from ``acc`` to ``x`` over every limit
-    (exact peaks), as a fraction of the limit's span."""
+def _interval_terms(lim: _Limits, dt, pos, vel, acc, x):
+    """``(rising, falling)`` excess terms (lists, fractions of the spans) of
+    the interval from ``acc`` to the setpoint ``x`` over every limit, exact
+    peaks: those that only grow, and those that only shrink, as ``x`` grows
+    (every instant's acceleration, velocity and position rise with ``x``)."""
     ext = interval_extrema(pos, vel, acc, x, dt)
     jerk = (x - acc) / dt
     above, below = _position_terms(lim, ext.pos_min, ext.pos_max)
-    return _worst([(x - lim.acc_max) / lim.acc_span, (lim.acc_min - x) / lim.acc_span,
-                   (jerk - lim.jerk_max) / lim.jerk_span, (lim.jerk_min - jerk) / lim.jerk_span,
-                   (ext.vel_max - lim.vel_max) / lim.vel_span,
-                   (lim.vel_min - ext.vel_min) / lim.vel_span, above, below], jnp.shape(x))
+    rising = [(x - lim.acc_max) / lim.acc_span, (jerk - lim.jerk_max) / lim.jerk_span,
+              (ext.vel_max - lim.vel_max) / lim.vel_span, above]
+    falling = [(lim.acc_min - x) / lim.acc_span, (lim.jerk_min - jerk) / lim.jerk_span,
+               (lim.vel_min - ext.vel_min) / lim.vel_span, below]
+    return rising, falling
+
+
+def _interval_excess(lim: _Limits, dt, pos, vel, acc, x) -> jax.Array:
+    """Worst excess of the interval to ``x`` over every limit (a fraction of
+    the span; <= 0 inside them all)."""
+    rising, falling = _interval_terms(lim, dt, pos, vel, acc, x)
+    return _worst(rising + falling, jnp.shape(x))
 
 
 def _park_chatter_parts(lim: _Limits, dt, pos, vel, acc, x):
@@ -153,41 +182,38 @@ def _park_chatter_parts(lim: _Limits, dt, pos, vel, acc, x):
     the accepted ``x`` are where both parts are <= the level: an interval.
     """
     shape = jnp.shape(x)
-    ext0 = interval_extrema(pos, vel, acc, x, dt)
+    rising0, falling0 = _interval_terms(lim, dt, pos, vel, acc, x)
     pos1, vel1 = step(pos, vel, acc, x, dt)
     y = -x - 2.0 * vel1 / dt
-    ext1 = interval_extrema(pos1, vel1, x, y, dt)
+    rising1, falling1 = _interval_terms(lim, dt, pos1, vel1, x, y)  # the park
     pos2, _ = step(pos1, vel1, x, y, dt)
     band = pos2 + y * dt * dt / 6.0
-    j0, j1, jc = (x - acc) / dt, (y - x) / dt, 2.0 * y / dt  # chatter jerks are +-jc
-    vc = y * dt / 4.0  # chatter velocity peaks are +-vc
+    jc = 2.0 * y / dt  # the chatter's jerks are +-jc
+    vc = y * dt / 4.0  # its velocity peaks +-vc
     a_s, j_s, v_s = lim.acc_span, lim.jerk_span, lim.vel_span
-    up0, dn0 = _position_terms(lim, ext0.pos_min, ext0.pos_max)
-    up1, dn1 = _position_terms(lim, ext1.pos_min, ext1.pos_max)
-    upb, dnb = _position_terms(lim, jnp.minimum(pos2, band), jnp.maximum(pos2, band))
-    rising = _worst([
-        (x - lim.acc_max) / a_s, (j0 - lim.jerk_max) / j_s, (lim.jerk_min - j1) / j_s,
-        (ext0.vel_max - lim.vel_max) / v_s, (ext1.vel_max - lim.vel_max) / v_s,
-        up0, up1, upb,
-        (lim.acc_min - y) / a_s, (-y - lim.acc_max) / a_s,
+    up_band, down_band = _position_terms(lim, jnp.minimum(pos2, band), jnp.maximum(pos2, band))
+    # In the park (from x to y) y and its jerk fall as x grows, so the park's
+    # jerk terms swap lists (y's own bounds are among the chatter's terms
+    # below); its velocity and position peaks rise with x, as the interval's.
+    park_rising = [rising1[2], rising1[3], falling1[1]]  # peaks above; jerk below jerk_min
+    park_falling = [falling1[2], falling1[3], rising1[1]]  # peaks below; jerk above jerk_max
+    rising = _worst(rising0 + park_rising + [
+        up_band, (lim.acc_min - y) / a_s, (-y - lim.acc_max) / a_s,
         (lim.jerk_min - jc) / j_s, (-jc - lim.jerk_max) / j_s,
         (lim.vel_min - vc) / v_s, (-vc - lim.vel_max) / v_s,
     ], shape)
-    falling = _worst([
-        (lim.acc_min - x) / a_s, (lim.jerk_min - j0) / j_s, (j1 - lim.jerk_max) / j_s,
-        (lim.vel_min - ext0.vel_min) / v_s, (lim.vel_min - ext1.vel_min) / v_s,
-        dn0, dn1, dnb,
-        (y - lim.acc_max) / a_s, (lim.acc_min + y) / a_s,
+    falling = _worst(falling0 + park_falling + [
+        down_band, (y - lim.acc_max) / a_s, (lim.acc_min + y) / a_s,
         (jc - lim.jerk_max) / j_s, (lim.jerk_min + jc) / j_s,
         (vc - lim.vel_max) / v_s, (lim.vel_min + vc) / v_s,
     ], shape)
     return rising, falling
 
 
-def _bisect(accept, good, bad, iterations: int):
-    """The accepted end of ``[good, bad]`` (``accept(good)`` assumed; either
-    order) after ``iterations`` halvings: the returned point was accepted or
-    is ``good``."""
+def _bisect(accept, good: jax.Array, bad: jax.Array, iterations: int):
+    """``(good, bad)`` after ``iterations`` halvings of the bracket (either
+    order; ``accept(good)`` assumed, ``accept(bad)`` not): ``good`` is
+    always an accepted point or the start."""
 
     def body(_, carry):
         g, b = carry
@@ -195,29 +221,37 @@ def _bisect(accept, good, bad, iterations: int):
         ok = accept(m)
         return jnp.where(ok, m, g), jnp.where(ok, b, m)
 
-    return jax.lax.fori_loop(0, iterations, body, (good, bad))[0]
+    return jax.lax.fori_loop(0, iterations, body, (good, bad))
 
 
 def _best_park(lim: _Limits, dt, pos, vel, acc):
     """``(x0, m0)``: the setpoint whose park-and-chatter continuation has the
     least worst excess ``m0`` (a fraction of the span; <= 0 inside every
-    limit). The rising part minus the falling part rises with ``x``; its sign
-    change is bisected (:data:`BEST_ITERATIONS` halvings), and the better of
-    the final bracket's two ends is returned, so ``m0`` is the excess of an
-    actual continuation, never below the least."""
+    limit), both of the state's shape. The rising part minus the falling
+    part rises with ``x``, so the best setpoint is where it changes sign:
+    bisected (:data:`BEST_ITERATIONS`), and the better of the final
+    bracket's two ends is returned, so ``m0`` is the excess of an actual
+    continuation, never below the least."""
     def parts(x):
         return _park_chatter_parts(lim, dt, pos, vel, acc, x)
 
-    def body(_, carry):
-        a, b = carry
-        m = 0.5 * (a + b)
-        rising, falling = parts(m)
-        right = rising >= falling  # the best setpoint is at m or left of it
-        return jnp.where(right, a, m), jnp.where(right, m, b)
+    def left_of_best(x):
+        rising, falling = parts(x)
+        return rising < falling
 
-    a, b = jax.lax.fori_loop(0, BEST_ITERATIONS, body, (lim.acc_min, lim.acc_max))
+    a, b = _bisect(left_of_best, lim.acc_min, lim.acc_max, BEST_ITERATIONS)
     ma, mb = jnp.maximum(*parts(a)), jnp.maximum(*parts(b))
     return jnp.where(ma <= mb, a, b), jnp.minimum(ma, mb)
+
+
+def _check_float64(pos, vel, acc) -> None:
+    """``ValueError`` unless the state computes in float64 (static, so also
+    checked under ``jit``)."""
+    dtype = np.dtype(_float_dtype(pos, vel, acc))
+    if dtype != np.dtype(np.float64):
+        raise ValueError(f"chatter range: float64 only (pos, vel, acc compute in {dtype}; "
+                         "enable jax_enable_x64 and pass float64): its levels "
+                         "(CHATTER_LEVEL) are below float32 rounding")
 
 
 def parking_excess(limits: JointLimits, dt, pos, vel, acc):
@@ -226,23 +260,27 @@ def parking_excess(limits: JointLimits, dt, pos, vel, acc):
     parkable inside every limit). Shapes and dtypes as
     :func:`chatter_acceleration_range_with_status`; a diagnostic."""
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
+    _check_float64(pos, vel, acc)
     return _parking_excess(limits, dt, pos, vel, acc)
 
 
 @jax.jit
 def _parking_excess(limits, dt, pos, vel, acc):
-    dtype, lim, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
+    """:func:`parking_excess` after validation (jitted once per signature)."""
+    lim, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
     return _best_park(lim, dt, pos, vel, acc)[1]
 
 
 def _setup(limits, dt, pos, vel, acc):
+    """``(limits, dt, pos, vel, acc)``: all cast to the state's float dtype
+    and broadcast to the common shape of state, dt and limits."""
     dtype = _float_dtype(pos, vel, acc)
     pos, vel, acc = (jnp.asarray(v, dtype) for v in (pos, vel, acc))
     dt = jnp.asarray(dt, dtype)
     shape = jnp.broadcast_shapes(pos.shape, vel.shape, acc.shape, dt.shape,
                                  *(jnp.shape(v) for v in vars(limits).values()))
     b = lambda v: jnp.broadcast_to(v, shape)  # noqa: E731
-    return dtype, _prepared(limits, shape, dtype), b(dt), b(pos), b(vel), b(acc)
+    return _prepared(limits, shape, dtype), b(dt), b(pos), b(vel), b(acc)
 
 
 @jax.custom_jvp
@@ -262,20 +300,19 @@ def chatter_acceleration_range_with_status(limits: JointLimits, dt, pos, vel, ac
     """Safe range of the next acceleration setpoint by the park-and-chatter
     certificate with one step of lookahead (module docstring), and a status.
 
-    Same arguments, shapes and status as
-    :func:`jaxsafe.safe_acceleration_range_with_status`. Where the state is
-    parkable (within :data:`LEVEL_CAP`), every setpoint in ``[acc_lo,
-    acc_hi]`` keeps every limit over the interval (to within the level,
-    at most ``LEVEL_CAP`` of the span) and leads to a parkable state, and the
-    status is OK; elsewhere the base range and status are returned.
+    Same arguments, shapes (``(..., n_joints)``, rad, rad/s, rad/s^2, dt in
+    s) and statuses as :func:`jaxsafe.safe_acceleration_range_with_status`.
+    Where the state is finite and parkable (its best park's excess at most
+    :data:`LEVEL_CAP`, and that park's first setpoint accepted at the
+    state's level), every setpoint in ``[acc_lo, acc_hi]`` keeps every limit
+    over the interval to within that level (at most ``LEVEL_CAP`` of the
+    span) and leads to a parkable state, and the status is OK. Elsewhere the
+    base range is returned, with its status and ``Status.NOT_PARKABLE``.
     float64 only (``ValueError`` otherwise); works under ``jit`` and
     ``vmap``; not differentiable (differentiating it raises ``TypeError``).
     """
     _check_inputs(limits, dt, pos=pos, vel=vel, acc=acc)
-    dtype = _float_dtype(pos, vel, acc)
-    if np.dtype(dtype) != np.dtype(np.float64):  # static, so also checked under jit
-        raise ValueError(f"chatter range: float64 only (pos, vel, acc are {np.dtype(dtype)}); "
-                         "its levels (CHATTER_LEVEL) are below float32 rounding")
+    _check_float64(pos, vel, acc)
     return _chatter_with_status(limits, dt, pos, vel, acc)
 
 
@@ -287,7 +324,8 @@ def chatter_acceleration_range(limits: JointLimits, dt, pos, vel, acc):
 
 @jax.jit
 def _chatter_with_status(limits, dt, pos, vel, acc):
-    dtype, lim, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
+    """:func:`chatter_acceleration_range_with_status` after validation."""
+    lim, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
     x0, m0 = _best_park(lim, dt, pos, vel, acc)
     level = jnp.clip(m0 + LEVEL_STEP, CHATTER_LEVEL, LEVEL_CAP)
 
@@ -296,14 +334,17 @@ def _chatter_with_status(limits, dt, pos, vel, acc):
         m1 = _best_park(lim, dt, pos1, vel1, x)[1]
         return jnp.maximum(_interval_excess(lim, dt, pos, vel, acc, x), m1) <= level
 
-    parkable = (m0 <= LEVEL_CAP) & accept(x0)
+    # A non-finite state (on a continuous joint an infinite position has no
+    # position term to turn NaN) is never parkable.
+    finite = jnp.isfinite(pos) & jnp.isfinite(vel) & jnp.isfinite(acc)
+    parkable = finite & (m0 <= LEVEL_CAP) & accept(x0)
 
     def end(bound):
-        return jnp.where(accept(bound), bound, _bisect(accept, x0, bound, END_ITERATIONS))
+        return jnp.where(accept(bound), bound, _bisect(accept, x0, bound, END_ITERATIONS)[0])
 
     hi, lo = end(lim.acc_max), end(lim.acc_min)
     base_lo, base_hi, base_status = _range_with_status(limits, dt, pos, vel, acc)
     lo = _not_differentiable(jnp.where(parkable, lo, base_lo))
     hi = _not_differentiable(jnp.where(parkable, hi, base_hi))
-    status = jnp.where(parkable, jnp.int32(Status.OK), base_status)
+    status = jnp.where(parkable, jnp.int32(Status.OK), base_status | Status.NOT_PARKABLE)
     return lo, hi, status

@@ -63,6 +63,9 @@ class Status:
     point and the status OK (session 37). ``NONFINITE``: an input was NaN or
     infinite; the range collapses to the current acceleration clipped into
     the acceleration limits (0 if that is not finite either).
+    ``NOT_PARKABLE`` (only from :func:`jaxsafe.chatter_acceleration_range_with_status`):
+    no park-and-chatter continuation keeps the limits (or the state is not
+    finite); the base range was returned, with its own flags beside this one.
     """
 
     OK = 0
@@ -70,6 +73,7 @@ class Status:
     LOWER_UNRECOVERABLE = 2
     EMPTY = 4
     NONFINITE = 8
+    NOT_PARKABLE = 16
 
 
 def _flat_operands(shape, *operands):

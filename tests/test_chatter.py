@@ -21,6 +21,15 @@ STEPS = 40
 BATCH = 8
 TOL = 1e-9  # the float64 guarantee, as a fraction of the span
 ORACLE_TOL = 1e-9  # the oracle's own tolerance (as in benchmarks/tightness.py)
+# The oracle's ends are an outer bound of the exact range, wider by what a
+# violation of its tolerance allows; a range end beyond them by more than
+# this (rad/s^2) is wider than exact.
+OUTSIDE_EXACT = 1e-9
+# Two float64 integrations of the same setpoints (the library's and the
+# reference's long-double one) and the parts' own evaluation differ by a few
+# dozen roundings of values up to a few spans: ~1e-14 of the span; the
+# bounds below allow 10x that.
+ROUNDING = 1e-13
 
 _rollout = jax.jit(lambda limits, dt, pos0, acts: js.rollout(
     limits, dt, pos0, jnp.zeros_like(pos0), jnp.zeros_like(pos0), acts,
@@ -59,15 +68,17 @@ def _rolled(freq, kind, mode, seed):
 ])
 def test_rollouts_keep_every_limit_and_stay_parkable(freq, kind, mode):
     limits, dt, pos0, tr = _rolled(freq, kind, mode, seed=int(freq * 10) + len(kind))
-    assert (np.asarray(tr.status) == js.Status.OK).all(), "flagged states"
+    # OK means the certificate gave the range: a fallback to the base range
+    # carries Status.NOT_PARKABLE.
+    assert (np.asarray(tr.status) == js.Status.OK).all(), "flagged or unparkable states"
     assert (np.asarray(tr.acc_lo) <= np.asarray(tr.acc_hi)).all(), "empty range"
     worst = reference_violations(limits, dt, pos0, 0.0, 0.0, np.asarray(tr.acc[1:]))
     for name, value in worst.items():
         assert value.max() <= TOL, f"{name} violated by {value.max():.3e} of the span"
-    # Every state reached is parkable: the certificate, not the base range,
-    # gave every range of the rollout.
+    # Every state reached is parkable, and the level rose by at most
+    # LEVEL_STEP a step above CHATTER_LEVEL.
     excess = np.asarray(chatter.parking_excess(limits, dt, tr.pos, tr.vel, tr.acc))
-    assert excess.max() <= chatter.LEVEL_CAP
+    assert excess.max() <= chatter.CHATTER_LEVEL + STEPS * chatter.LEVEL_STEP
 
 
 def test_park_and_chatter_continuation_keeps_the_limits():
@@ -76,13 +87,13 @@ def test_park_and_chatter_continuation_keeps_the_limits():
     computed excess: the certificate's formulas describe its continuation."""
     limits, dt, _, tr = _rolled(1.0, "random", "random", seed=3)
     pos, vel, acc = (np.asarray(x[5]) for x in (tr.pos, tr.vel, tr.acc))
-    _, lim, dtj, p, v, a = chatter._setup(limits, dt, pos, vel, acc)
+    lim, dtj, p, v, a = chatter._setup(limits, dt, pos, vel, acc)
     x0, m0 = (np.asarray(z) for z in chatter._best_park(lim, dtj, p, v, a))
     vel1 = vel + dt * (acc + x0) / 2.0
     y = -x0 - 2.0 * vel1 / dt
     seq = [x0, y] + [(-y if k % 2 == 0 else y) for k in range(10)]
     worst = reference_violations(limits, dt, pos, vel, acc, np.stack(seq))
-    bound = np.maximum(m0, 0.0) + 1e-13  # 1e-13: the rounding of the two integrations
+    bound = np.maximum(m0, 0.0) + ROUNDING
     for name, value in worst.items():
         assert (value <= bound).all(), f"{name}: {value.max():.3e} over {bound.max():.3e}"
 
@@ -92,13 +103,12 @@ def test_parts_are_monotone_in_the_setpoint():
     falls and the falling part never rises along a grid of setpoints."""
     limits, dt, _, tr = _rolled(2.5, "random", "bang", seed=5)
     state = [np.asarray(x[::4]).reshape(-1, 7) for x in (tr.pos, tr.vel, tr.acc)]
-    _, lim, dtj, p, v, a = chatter._setup(limits, dt, *state)
+    lim, dtj, p, v, a = chatter._setup(limits, dt, *state)
     grid = jnp.linspace(0.0, 1.0, 257)[:, None, None]
     xs = lim.acc_min + grid * lim.acc_span
     rising, falling = (np.asarray(z) for z in chatter._park_chatter_parts(lim, dtj, p, v, a, xs))
-    slack = 1e-12  # rounding of parts up to a few spans in size
-    assert (np.diff(rising, axis=0) >= -slack).all()
-    assert (np.diff(falling, axis=0) <= slack).all()
+    assert (np.diff(rising, axis=0) >= -ROUNDING).all()
+    assert (np.diff(falling, axis=0) <= ROUNDING).all()
 
 
 def test_never_wider_than_exact_and_close_to_it_at_1hz():
@@ -114,7 +124,7 @@ def test_never_wider_than_exact_and_close_to_it_at_1hz():
             continue
         lo, hi = (float(x[j]) for x in js.chatter_acceleration_range(
             limits, dt, np.full(7, p), np.full(7, v), np.full(7, a)))
-        assert hi <= exact[1] + 1e-9 and lo >= exact[0] - 1e-9, (p, v, a, j)
+        assert hi <= exact[1] + OUTSIDE_EXACT and lo >= exact[0] - OUTSIDE_EXACT, (p, v, a, j)
         if exact[1] - exact[0] > 1e-2:  # a point range is not rated (tightness.py)
             ratios.append((hi - lo) / (exact[1] - exact[0]))
     assert len(ratios) >= 5
@@ -132,6 +142,42 @@ def test_float32_and_bad_input_raise():
         js.chatter_acceleration_range(limits, -1.0, z, z, z)
     with pytest.raises(ValueError, match="shapes"):
         js.chatter_acceleration_range(limits, 1.0, np.zeros(5), z, z)
+
+
+def test_vmap_matches_the_batched_call():
+    limits, dt, _, tr = _rolled(1.0, "iiwa", "random", seed=2)
+    state = [jnp.asarray(x[3]) for x in (tr.pos, tr.vel, tr.acc)]
+    batched = js.chatter_acceleration_range_with_status(limits, dt, *state)
+    mapped = jax.vmap(lambda p, v, a: js.chatter_acceleration_range_with_status(
+        limits, dt, p, v, a))(*state)
+    for b, m in zip(batched, mapped):
+        np.testing.assert_allclose(np.asarray(m), np.asarray(b), rtol=0, atol=1e-12)
+
+
+def test_infinite_position_on_a_continuous_joint_falls_back_flagged():
+    """No position term guards it, so parkability must check finiteness."""
+    limits = _limits("continuous", 1.0, seed=4)
+    pos = np.zeros(7)
+    pos[0] = np.inf
+    lo, hi, status = js.chatter_acceleration_range_with_status(limits, 1.0, pos, np.zeros(7),
+                                                               np.zeros(7))
+    assert int(status[0]) & js.Status.NONFINITE and int(status[0]) & js.Status.NOT_PARKABLE
+    assert float(lo[0]) == float(hi[0])  # the base range's collapse, not a full range
+
+
+def test_a_state_too_fast_to_park_falls_back_flagged():
+    """At 20 Hz no iiwa joint at its velocity limit can stop in one park step
+    (``y = -x - 2 vel1 / dt`` is beyond its acceleration limit; at 10 Hz
+    joint 1, with 15 rad/s^2, still can)."""
+    dt = 0.05
+    limits = js.JointLimits.iiwa7(dt)
+    vel = np.asarray(limits.vel_max) * 0.999
+    lo, hi, status = js.chatter_acceleration_range_with_status(limits, dt, np.zeros(7), vel,
+                                                               np.zeros(7))
+    base = js.safe_acceleration_range(limits, dt, np.zeros(7), vel, np.zeros(7))
+    assert (np.asarray(status) & js.Status.NOT_PARKABLE).all()
+    np.testing.assert_array_equal(np.asarray(lo), np.asarray(base[0]))
+    np.testing.assert_array_equal(np.asarray(hi), np.asarray(base[1]))
 
 
 def test_nonfinite_state_is_flagged_not_nan():
