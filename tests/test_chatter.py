@@ -145,11 +145,13 @@ def test_float32_and_bad_input_raise():
 
 
 def test_vmap_matches_the_batched_call():
+    """vmap over the joints of one robot (limits mapped too) against the
+    7-joint call (the program the other tests compile)."""
     limits, dt, _, tr = _rolled(1.0, "iiwa", "random", seed=2)
-    state = [jnp.asarray(x[3]) for x in (tr.pos, tr.vel, tr.acc)]
+    state = [np.asarray(x[3, 0]) for x in (tr.pos, tr.vel, tr.acc)]
     batched = js.chatter_acceleration_range_with_status(limits, dt, *state)
-    mapped = jax.vmap(lambda p, v, a: js.chatter_acceleration_range_with_status(
-        limits, dt, p, v, a))(*state)
+    mapped = jax.vmap(lambda lim, p, v, a: js.chatter_acceleration_range_with_status(
+        lim, dt, p, v, a))(limits, *state)
     for b, m in zip(batched, mapped):
         np.testing.assert_allclose(np.asarray(m), np.asarray(b), rtol=0, atol=1e-12)
 
