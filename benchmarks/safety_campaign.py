@@ -454,6 +454,8 @@ def main(argv=None) -> int:
                         "(base) or jaxsafe.chatter_acceleration_range (float64 only)")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
+    if args.range == "chatter" and args.dtype != "float64":
+        parser.error("--range chatter: float64 only (pass --dtype float64)")
     shared = args.limits == "shared"
     freqs = _parse_freqs(args.freqs)
     dtype = np.dtype(args.dtype).type

@@ -112,11 +112,11 @@ def alternations(seq, acc_max: float) -> int:
     return int(np.sum(np.sign(big[1:]) != np.sign(big[:-1])))
 
 
-RANGES = {"range": js.safe_acceleration_range, "lookahead": js.lookahead_acceleration_range,
+RANGES = {"base": js.safe_acceleration_range, "lookahead": js.lookahead_acceleration_range,
           "chatter": js.chatter_acceleration_range}
 
 
-def rate(freq: float, n: int, seed: int = 0, which: str = "range") -> dict:
+def rate(freq: float, n: int, seed: int = 0, which: str = "base") -> dict:
     """Width ratios of range ``which`` (a key of :data:`RANGES`) at ``freq``;
     for ``chatter`` on states of its own rollouts, with the base range's
     ratios on those states (``base_median``, ``base_p10``)."""
@@ -162,22 +162,22 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--states", type=int, default=60)
     parser.add_argument("--freqs", default="1,2.5,4,10,20,120")
-    which = parser.add_mutually_exclusive_group()
-    which.add_argument("--lookahead", action="store_true",
+    other = parser.add_mutually_exclusive_group()
+    other.add_argument("--lookahead", action="store_true",
                        help="rate jaxsafe.lookahead_acceleration_range instead")
-    which.add_argument("--chatter", action="store_true",
+    other.add_argument("--chatter", action="store_true",
                        help="rate jaxsafe.chatter_acceleration_range, on its own rollouts")
     parser.add_argument("--tag", default=None,
                         help="write tightness_TAG.md/.json (split long runs over processes)")
     args = parser.parse_args(argv)
-    which = "lookahead" if args.lookahead else "chatter" if args.chatter else "range"
+    which = "lookahead" if args.lookahead else "chatter" if args.chatter else "base"
     rows = []
     for f in (float(x) for x in args.freqs.split(",")):
         start = time.perf_counter()
         rows.append(rate(f, args.states, which=which))
         rows[-1]["seconds"] = time.perf_counter() - start
         print(rows[-1], flush=True)
-    what = {"range": "range", "lookahead": "lookahead range", "chatter": "chatter range"}[which]
+    what = {"base": "range", "lookahead": "lookahead range", "chatter": "chatter range"}[which]
     lines = [f"# Tightness: jaxsafe {what} width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
              "Not rated: states whose exact range is a point (the oracle's width there is",
