@@ -48,12 +48,17 @@ MIN_EXACT_WIDTH = 1e-6  # rad/s^2: states with a (near) point range are not rate
 # the span allows (its docstring). Pressed against a position limit at full
 # braking, that slack alone gives widths of 3e-6 to 4e-4 rad/s^2 on a point
 # range (20 and 120 Hz). Below SLACK_CHECK_WIDTH the state is re-solved at
-# ORACLE_TOL / SLACK_CHECK_FACTOR: a width that shrinks by more than half that
-# factor (or an oracle that needed its recovery slack, i.e. the state has no
-# slack at all) came from the tolerance, and the state is counted as a point.
+# ORACLE_TOL / factor, for the first factor of SLACK_CHECK_FACTORS the oracle
+# solves: a width that shrinks by more than half that factor (or an oracle that
+# needed its recovery slack, i.e. the state has no slack at all) came from the
+# tolerance, and the state is counted as a point. At tol 1e-11 the LP is at the
+# solver's own feasibility tolerance (1e-10) and fails on most of the chatter
+# range's near-point 1 Hz states (HiGHS status 15, or a violation that persists
+# at a cut; 17 of 60 in session 45), which solve at 1e-10 with their width
+# unchanged to 3 digits; hence the second, coarser factor.
 ORACLE_TOL = 1e-9
 SLACK_CHECK_WIDTH = 1e-2  # rad/s^2
-SLACK_CHECK_FACTOR = 100.0
+SLACK_CHECK_FACTORS = (100.0, 10.0)
 
 
 def sample_states(freq: float, n: int, seed: int, safe_range=None):
@@ -89,8 +94,14 @@ def _oracle_point(lim: dict, dt: float, p, v, a, exact) -> bool:
         return False
     if exact.slack > 0.5 * ORACLE_TOL:  # needed recovery slack: none at all
         return True
-    fine = exact_range(lim, dt, p, v, a, tol=ORACLE_TOL / SLACK_CHECK_FACTOR)
-    return fine[1] - fine[0] < width * 2.0 / SLACK_CHECK_FACTOR
+    for k, factor in enumerate(SLACK_CHECK_FACTORS):
+        try:
+            fine = exact_range(lim, dt, p, v, a, tol=ORACLE_TOL / factor)
+        except ExactRangeError:  # too fine for the LP solver: the next factor
+            if k == len(SLACK_CHECK_FACTORS) - 1:
+                raise
+            continue
+        return fine[1] - fine[0] < width * 2.0 / factor
 
 
 # How the exact ends are reached: sign alternations of the oracle's continuation
