@@ -269,6 +269,9 @@ def test_acceptance_never_exceeds_the_tolerance():
     assert (r_hi[ok] <= tol).all() and (r_lo[ok] <= tol).all()
 
 
+# Slow (CI's time, session 47: about 46 s): in CI the rolled loop's paired
+# solve runs in test_joint_major_layout_gives_the_c_paths_range, against the C path.
+@pytest.mark.slow
 def test_rolled_loop_solves_both_sides_as_a_solve_per_side_would():
     """The rolled loop's one solve over both sides (ranges._pair_ends)
     gives the ends and flags that a rolled solve of each side gives, bit for

@@ -97,6 +97,9 @@ def test_vmap_folds_the_batch_into_one_flat_kernel():
     np.testing.assert_allclose(np.asarray(hi), np.asarray(ref_hi), rtol=0, atol=1e-12)
 
 
+# Slow (CI's time, session 47: about 40 s, interpreting the kernels): CI has
+# no accelerator, and the other tests here run the kernels on small calls.
+@pytest.mark.slow
 def test_large_calls_run_the_kernels_compacted(monkeypatch):
     """From COMPACT_MIN_ELEMENTS elements per side the kernels compact
     (search._passes): a first-pass kernel, then the whole solve's kernel on

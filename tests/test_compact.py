@@ -37,7 +37,10 @@ def _per_copy(p, v, a, solver=None):  # one environment's 7 joints
     return js.safe_acceleration_range_with_status(LIM, DT, p, v, a, solver=solver)
 
 
-@pytest.mark.parametrize("inner", [32, 3])
+# inner=3 (the plain program under vmap, about 28 s) is slow (CI's time,
+# session 47): test_api's test_jit_and_vmap_agree_with_eager vmaps the plain
+# program in CI.
+@pytest.mark.parametrize("inner", [32, pytest.param(3, marks=pytest.mark.slow)])
 def test_vmapped_ranges_match_the_plain_program(states, inner):
     """Nested vmaps, limits unbatched: the ends and flags of one plain call
     on all the states. Each side is one solve over all copies: compacted for
@@ -100,9 +103,12 @@ def test_gathered_runs_fn_on_the_masked_elements_only(scatter, scatter_max, monk
     np.testing.assert_array_equal(short, [0, 10, 20, -3, -4, -5, -6, -7, -8, -9])
 
 
-# 1 Hz (the plain program's branch) is marked slow: each case compiles both
-# programs of a large range, about 30 s alone on the 2-core CPU.
-@pytest.mark.parametrize("freq", [4.0, pytest.param(1.0, marks=pytest.mark.slow)])
+# Slow (CI's time, session 47): each case compiles both programs of a large
+# range, 30 to 75 s on the 2-core CPU. In CI, test_api's
+# test_joint_major_layout_gives_the_c_paths_range runs large unbatched
+# compacted calls against the C path.
+@pytest.mark.slow
+@pytest.mark.parametrize("freq", [4.0, 1.0])
 def test_large_unbatched_calls_match_the_plain_program(freq):
     """At least COMPACT_MIN_ELEMENTS joints in one unbatched call: the
     compacted solve, through a buffer at 4 Hz (few sides search) and
