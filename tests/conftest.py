@@ -41,3 +41,25 @@ def _run_cache_dir() -> str:
 
 
 jax.config.update("jax_compilation_cache_dir", _run_cache_dir())
+
+# Seconds of work per test file (summed test durations, session 47's suite on
+# the 2-core CPU, before its slow marks; an order, not a budget). pytest-xdist
+# sends whole files to the workers in collection order (pyproject:
+# --dist loadfile --no-loadscope-reorder), so collecting the heaviest first
+# lets the two workers end together: by default it orders files by their
+# number of tests, and test_grad.py (three tests, ~200 s, most of it one
+# compile) ran last, alone, while the other worker idled. Files not listed
+# come last, in their usual order.
+FILE_SECONDS = {
+    "test_api.py": 280, "test_grad.py": 215, "test_safety.py": 195, "test_train.py": 170,
+    "test_chatter.py": 125, "test_native.py": 115, "test_blockwise.py": 90,
+    "test_compact.py": 70, "test_envs_mjx.py": 80, "test_precision.py": 35,
+    "test_closed_form.py": 30, "test_rebound.py": 30, "test_envs_velocity.py": 30,
+    "test_tight.py": 25, "test_tightness.py": 20, "test_properties.py": 20,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Heaviest files first (:data:`FILE_SECONDS`); a stable sort, so each
+    file keeps its own order."""
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))

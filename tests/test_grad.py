@@ -1,10 +1,9 @@
-"""Gradients of both ends: finite on 1e5 reachable states (5e4 in CI), equal
-to finite differences where the range is smooth."""
+"""Gradients of both ends: finite on 1e5 reachable states, equal to finite
+differences where the range is smooth."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from helpers import actions
 
 import jaxsafe as js
@@ -40,22 +39,15 @@ def _grads(limits, dt, p, v, a):
 STATES = {"steps": 60, "batch": 64}  # 3840 joint-7 states per frequency
 
 
-# The issue's 1e5 states take four frequencies (about 150 s on the 2-core
-# CPU, most of it evaluating the gradients); CI checks the extremes of them,
-# 53 760 states, and the slow run all four.
-@pytest.mark.parametrize("freqs,least", [
-    ((2.5, 240.0), 50_000),
-    pytest.param((2.5, 10.0, 20.0, 240.0), 100_000, marks=pytest.mark.slow),
-])
-def test_gradients_are_finite_on_reachable_states(freqs, least):
+def test_gradients_are_finite_on_1e5_reachable_states():
     total = 0
-    for freq in freqs:
+    for freq in (2.5, 10.0, 20.0, 240.0):
         limits, dt, p, v, a = _reachable_states(freq, **STATES, seed=int(freq))
         g_lo, g_hi = _grads(limits, dt, p, v, a)
         for g in (*g_lo, *g_hi):
             assert np.isfinite(np.asarray(g)).all(), f"non-finite gradient at {freq} Hz"
         total += p.size
-    assert total >= least
+    assert total >= 100_000
 
 
 # Of the limit's span. A converged root's residual is within rounding of the
