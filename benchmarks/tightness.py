@@ -1,6 +1,7 @@
 """Range width over exact width, per frequency, on states of our own rollouts.
 
-``python benchmarks/tightness.py [--states 60] [--freqs 1,2.5,4,10,20,120] [--tag T]``
+``python benchmarks/tightness.py [--states 60] [--freqs 1,2.5,4,10,20,120]
+[--lookahead | --chatter | --tight] [--tag T]``
 
 States come from random-action and bang-bang rollouts of the iiwa through
 jaxsafe's own range (float64). For each sampled (state, joint) the exact range
@@ -9,7 +10,8 @@ exact set, see its docstring). Reports median, 10th percentile and minimum of
 ``(hi - lo) / (hi_exact - lo_exact)`` (``--lookahead``: of
 ``jaxsafe.lookahead_acceleration_range`` on the same states; ``--chatter``: of
 ``jaxsafe.chatter_acceleration_range`` on states of its own rollouts, with the
-base range's ratio on those states beside it) and the largest amount by which either
+base range's ratio on those states beside it; ``--tight``: of
+``jaxsafe.tight_acceleration_range``, likewise) and the largest amount by which either
 end lies outside the exact range (should be 0 up to the oracle's tolerance).
 Also splits the rated states by how the exact ends are reached (the
 "smooth" columns, :func:`alternations`): the certificates of ``jaxsafe.certificates``
@@ -124,15 +126,18 @@ def alternations(seq, acc_max: float) -> int:
 
 
 RANGES = {"base": js.safe_acceleration_range, "lookahead": js.lookahead_acceleration_range,
-          "chatter": js.chatter_acceleration_range}
+          "chatter": js.chatter_acceleration_range, "tight": js.tight_acceleration_range}
+# Ranges rated on their own rollouts (with the base range on the same states).
+OWN_ROLLOUTS = {"chatter": js.chatter_acceleration_range_with_status,
+                "tight": js.tight_acceleration_range_with_status}
 
 
 def rate(freq: float, n: int, seed: int = 0, which: str = "base") -> dict:
     """Width ratios of range ``which`` (a key of :data:`RANGES`) at ``freq``;
-    for ``chatter`` on states of its own rollouts, with the base range's
-    ratios on those states (``base_median``, ``base_p10``)."""
+    for ``chatter`` and ``tight`` on states of its own rollouts, with the
+    base range's ratios on those states (``base_median``, ``base_p10``)."""
     dt = 1.0 / freq
-    own = js.chatter_acceleration_range_with_status if which == "chatter" else None
+    own = OWN_ROLLOUTS.get(which)
     limits, states = sample_states(freq, n, seed, safe_range=own)
     ratios, base_ratios, outside, failed, points = [], [], 0.0, 0, 0
     smooth = []  # per rated state: both exact ends need at most one alternation
@@ -149,7 +154,7 @@ def rate(freq: float, n: int, seed: int = 0, which: str = "base") -> dict:
         state = (np.full(7, p), np.full(7, v), np.full(7, a))
         lo, hi = (float(x[j]) for x in RANGES[which](limits, dt, *state))
         ratios.append((hi - lo) / (exact.hi - exact.lo))
-        if which == "chatter":
+        if own is not None:
             blo, bhi = (float(x[j]) for x in js.safe_acceleration_range(limits, dt, *state))
             base_ratios.append((bhi - blo) / (exact.hi - exact.lo))
         outside = max(outside, hi - exact.hi, exact.lo - lo)
@@ -178,17 +183,22 @@ def main(argv=None) -> int:
                        help="rate jaxsafe.lookahead_acceleration_range instead")
     other.add_argument("--chatter", action="store_true",
                        help="rate jaxsafe.chatter_acceleration_range, on its own rollouts")
+    other.add_argument("--tight", action="store_true",
+                       help="rate jaxsafe.tight_acceleration_range (chatter range at long "
+                            "steps, base range at short ones), on its own rollouts")
     parser.add_argument("--tag", default=None,
                         help="write tightness_TAG.md/.json (split long runs over processes)")
     args = parser.parse_args(argv)
-    which = "lookahead" if args.lookahead else "chatter" if args.chatter else "base"
+    which = ("lookahead" if args.lookahead else "chatter" if args.chatter
+             else "tight" if args.tight else "base")
     rows = []
     for f in (float(x) for x in args.freqs.split(",")):
         start = time.perf_counter()
         rows.append(rate(f, args.states, which=which))
         rows[-1]["seconds"] = time.perf_counter() - start
         print(rows[-1], flush=True)
-    what = {"base": "range", "lookahead": "lookahead range", "chatter": "chatter range"}[which]
+    what = {"base": "range", "lookahead": "lookahead range", "chatter": "chatter range",
+            "tight": "tight range"}[which]
     lines = [f"# Tightness: jaxsafe {what} width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
              "Not rated: states whose exact range is a point (the oracle's width there is",
@@ -198,7 +208,9 @@ def main(argv=None) -> int:
              f"{ALTERNATION_FLOOR:g} a_max,",
              "the oracle's least-variation continuation); the rest need an overshooting or",
              "chattering continuation, which the base range's certificates do not include"
-             + (" (the chatter range's does)." if which == "chatter" else "."), "",
+             + {"chatter": " (the chatter range's does).",
+                "tight": " (the chatter range's does; the tight range takes it where dt >= "
+                         f"{js.tight.CHATTER_MIN_DT:g} s)."}.get(which, "."), "",
              "| freq Hz | rated | point | oracle failed | median | p10 | min "
              "| max outside exact (rad/s^2) | smooth share | smooth median | smooth p10 |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -211,9 +223,9 @@ def main(argv=None) -> int:
                      f"{r['min']:.4f} | {r['max_outside_exact']:.2e} | "
                      f"{r['smooth_share']:.2f} | {fmt(r['smooth_median'])} | "
                      f"{fmt(r['smooth_p10'])} |")
-    if which == "chatter":
+    if which in OWN_ROLLOUTS:
         lines += ["", "The base range (jaxsafe.safe_acceleration_range) on the same states "
-                  "(the chatter range's rollouts):", "", "| freq Hz | base median | base p10 |",
+                  f"(the {what}'s rollouts):", "", "| freq Hz | base median | base p10 |",
                   "|---|---|---|"]
         lines += [f"| {r['freq']:g} | {r['base_median']:.4f} | {r['base_p10']:.4f} |"
                   for r in rows]

@@ -21,6 +21,7 @@ from jaxsafe.ranges import (
     safe_velocity_range,
 )
 from jaxsafe.rollout import Trajectory, rollout
+from jaxsafe.tight import tight_acceleration_range, tight_acceleration_range_with_status
 from jaxsafe.violations import Violations, trajectory_violations
 
 __all__ = [
@@ -33,6 +34,8 @@ __all__ = [
     "chatter_acceleration_range",
     "chatter_acceleration_range_with_status",
     "lookahead_acceleration_range_with_status",
+    "tight_acceleration_range",
+    "tight_acceleration_range_with_status",
     "safe_velocity_range",
     "safe_position_range",
     "action_to_acceleration",
