@@ -53,11 +53,13 @@ MIN_EXACT_WIDTH = 1e-6  # rad/s^2: states with a (near) point range are not rate
 # ORACLE_TOL / factor, for the first factor of SLACK_CHECK_FACTORS the oracle
 # solves: a width that shrinks by more than half that factor (or an oracle that
 # needed its recovery slack, i.e. the state has no slack at all) came from the
-# tolerance, and the state is counted as a point. At tol 1e-11 the LP is at the
-# solver's own feasibility tolerance (1e-10) and fails on most of the chatter
-# range's near-point 1 Hz states (HiGHS status 15, or a violation that persists
-# at a cut; 17 of 60 in session 45), which solve at 1e-10 with their width
-# unchanged to 3 digits; hence the second, coarser factor.
+# tolerance, and the state is counted as a point. At tol 1e-11, below the LP
+# solver's own feasibility tolerance (1e-10), HiGHS fails on most of the
+# chatter range's near-point 1 Hz states (status 15, or a violation that
+# persists at a cut; 17 of 60 in session 45), which solve at 1e-10 with their
+# width unchanged to 3 digits; hence the second, coarser factor. At 1e-10 a
+# width that came from the tolerance may shrink by less than 5x and count as
+# a narrow range instead of a point: a rating that errs low, never high.
 ORACLE_TOL = 1e-9
 SLACK_CHECK_WIDTH = 1e-2  # rad/s^2
 SLACK_CHECK_FACTORS = (100.0, 10.0)

@@ -52,6 +52,7 @@ README "Chatter range".
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -61,6 +62,7 @@ import numpy as np
 from jaxsafe.kinematics import interval_extrema, step
 from jaxsafe.limits import JointLimits
 from jaxsafe.ranges import Status, _check_inputs, _float_dtype, _range_with_status
+from jaxsafe.search import DEFAULT_SOLVER, Solver
 
 __all__ = ["chatter_acceleration_range", "chatter_acceleration_range_with_status",
            "parking_excess", "CHATTER_LEVEL", "LEVEL_STEP", "LEVEL_CAP"]
@@ -244,14 +246,14 @@ def _best_park(lim: _Limits, dt, pos, vel, acc):
     return jnp.where(ma <= mb, a, b), jnp.minimum(ma, mb)
 
 
-def _check_float64(pos, vel, acc) -> None:
+def _check_float64(pos, vel, acc, caller: str = "chatter range") -> None:
     """``ValueError`` unless the state computes in float64 (static, so also
-    checked under ``jit``)."""
+    checked under ``jit``); ``caller`` names the function in the message."""
     dtype = np.dtype(_float_dtype(pos, vel, acc))
     if dtype != np.dtype(np.float64):
-        raise ValueError(f"chatter range: float64 only (pos, vel, acc compute in {dtype}; "
-                         "enable jax_enable_x64 and pass float64): its levels "
-                         "(CHATTER_LEVEL) are below float32 rounding")
+        raise ValueError(f"{caller}: float64 only (pos, vel, acc compute in {dtype}; "
+                         "enable jax_enable_x64 and pass float64): the chatter range's "
+                         "levels (CHATTER_LEVEL) are below float32 rounding")
 
 
 def parking_excess(limits: JointLimits, dt, pos, vel, acc):
@@ -322,9 +324,17 @@ def chatter_acceleration_range(limits: JointLimits, dt, pos, vel, acc):
     return lo, hi
 
 
-@jax.jit
-def _chatter_with_status(limits, dt, pos, vel, acc):
-    """:func:`chatter_acceleration_range_with_status` after validation."""
+@functools.partial(jax.jit, static_argnames="solver")
+def _chatter_with_status(limits, dt, pos, vel, acc, solver: Solver = DEFAULT_SOLVER):
+    """:func:`chatter_acceleration_range_with_status` after validation
+    (``solver``: the base range's, where it falls back)."""
+    return _chatter_and_base(limits, dt, pos, vel, acc, solver)[0]
+
+
+def _chatter_and_base(limits, dt, pos, vel, acc, solver: Solver):
+    """``(chatter, base)``: the chatter range's ``(lo, hi, status)`` and the
+    base range's, which it falls back to, both broadcast to the full shape
+    (:mod:`jaxsafe.tight` takes either without solving the base twice)."""
     lim, dt, pos, vel, acc = _setup(limits, dt, pos, vel, acc)
     x0, m0 = _best_park(lim, dt, pos, vel, acc)
     level = jnp.clip(m0 + LEVEL_STEP, CHATTER_LEVEL, LEVEL_CAP)
@@ -343,8 +353,9 @@ def _chatter_with_status(limits, dt, pos, vel, acc):
         return jnp.where(accept(bound), bound, _bisect(accept, x0, bound, END_ITERATIONS)[0])
 
     hi, lo = end(lim.acc_max), end(lim.acc_min)
-    base_lo, base_hi, base_status = _range_with_status(limits, dt, pos, vel, acc)
+    base = base_lo, base_hi, base_status = _range_with_status(limits, dt, pos, vel, acc,
+                                                              solver=solver)
     lo = _not_differentiable(jnp.where(parkable, lo, base_lo))
     hi = _not_differentiable(jnp.where(parkable, hi, base_hi))
     status = jnp.where(parkable, jnp.int32(Status.OK), base_status | Status.NOT_PARKABLE)
-    return lo, hi, status
+    return (lo, hi, status), base

@@ -63,7 +63,8 @@ class Status:
     point and the status OK (session 37). ``NONFINITE``: an input was NaN or
     infinite; the range collapses to the current acceleration clipped into
     the acceleration limits (0 if that is not finite either).
-    ``NOT_PARKABLE`` (only from :func:`jaxsafe.chatter_acceleration_range_with_status`):
+    ``NOT_PARKABLE`` (only from :func:`jaxsafe.chatter_acceleration_range_with_status`,
+    and :func:`jaxsafe.tight_acceleration_range_with_status` where it takes that range):
     no park-and-chatter continuation keeps the limits (or the state is not
     finite); the base range was returned, with its own flags beside this one.
     """
@@ -302,7 +303,7 @@ def _pair_ends(upper: Side, lower: Side, dt, pos, vel, acc, solver: Solver):
 
     Where the loop is rolled, one solve over both sides (:func:`_paired`):
     the program holds the solve once instead of twice, half its size, with
-    the same values bit for bit (``tests/test_api.py``). Compiles measured on
+    the same values bit for bit (``tests/test_api.py``, ``-m slow``). Compiles measured on
     the 2-core Intel Xeon, session 23: a tiny 2-device training (the
     settings of ``tests/test_train.py``) 114 s against 204 s; the range alone
     on 4096 x 7 reachable 4 Hz states 4.0 / 4.2 s against 6.2 / 5.6 s

@@ -55,7 +55,7 @@ FILE_SECONDS = {
     "test_chatter.py": 125, "test_native.py": 115, "test_blockwise.py": 90,
     "test_compact.py": 70, "test_envs_mjx.py": 80, "test_precision.py": 35,
     "test_closed_form.py": 30, "test_rebound.py": 30, "test_envs_velocity.py": 30,
-    "test_tight.py": 25, "test_tightness.py": 20, "test_properties.py": 20,
+    "test_tight.py": 65, "test_tightness.py": 20, "test_properties.py": 20,
 }
 
 

@@ -98,7 +98,8 @@ def test_vmap_folds_the_batch_into_one_flat_kernel():
 
 
 # Slow (CI's time, session 47: about 40 s, interpreting the kernels): CI has
-# no accelerator, and the other tests here run the kernels on small calls.
+# no accelerator, and the other tests here run the kernels on small calls
+# only, so in CI the compacted kernels' values go unchecked (run -m slow).
 @pytest.mark.slow
 def test_large_calls_run_the_kernels_compacted(monkeypatch):
     """From COMPACT_MIN_ELEMENTS elements per side the kernels compact

@@ -103,12 +103,9 @@ def test_gathered_runs_fn_on_the_masked_elements_only(scatter, scatter_max, monk
     np.testing.assert_array_equal(short, [0, 10, 20, -3, -4, -5, -6, -7, -8, -9])
 
 
-# Slow (CI's time, session 47): each case compiles both programs of a large
-# range, 30 to 75 s on the 2-core CPU. In CI, test_api's
-# test_joint_major_layout_gives_the_c_paths_range runs large unbatched
-# compacted calls against the C path.
-@pytest.mark.slow
-@pytest.mark.parametrize("freq", [4.0, 1.0])
+# 1 Hz (the plain program's branch) is marked slow: each case compiles both
+# programs of a large range, 30 to 75 s alone on the 2-core CPU.
+@pytest.mark.parametrize("freq", [4.0, pytest.param(1.0, marks=pytest.mark.slow)])
 def test_large_unbatched_calls_match_the_plain_program(freq):
     """At least COMPACT_MIN_ELEMENTS joints in one unbatched call: the
     compacted solve, through a buffer at 4 Hz (few sides search) and
