@@ -42,20 +42,21 @@ def _run_cache_dir() -> str:
 
 jax.config.update("jax_compilation_cache_dir", _run_cache_dir())
 
-# Seconds of work per test file (summed test durations, session 47's suite on
-# the 2-core CPU, before its slow marks; an order, not a budget). pytest-xdist
-# sends whole files to the workers in collection order (pyproject:
-# --dist loadfile --no-loadscope-reorder), so collecting the heaviest first
-# lets the two workers end together: by default it orders files by their
-# number of tests, and test_grad.py (three tests, ~200 s, most of it one
-# compile) ran last, alone, while the other worker idled. Files not listed
-# come last, in their usual order.
+# Seconds of work per test file (summed test durations of session 47's suite
+# on the 2-core CPU, after its slow marks; an order, not a budget).
+# pytest-xdist sends whole files to the workers in collection order
+# (pyproject: --dist loadfile --no-loadscope-reorder), so collecting the
+# heaviest first lets the two workers end together (session 47: 799 and 775
+# s of work): by default it orders files by their number of tests, and
+# test_grad.py (three tests, ~200 s, most of it one compile) ran last,
+# alone, while the other worker idled. Files not listed come last, in their
+# usual order.
 FILE_SECONDS = {
-    "test_api.py": 280, "test_grad.py": 215, "test_safety.py": 195, "test_train.py": 170,
-    "test_chatter.py": 125, "test_native.py": 115, "test_blockwise.py": 90,
-    "test_compact.py": 70, "test_envs_mjx.py": 80, "test_precision.py": 35,
-    "test_closed_form.py": 30, "test_rebound.py": 30, "test_envs_velocity.py": 30,
-    "test_tight.py": 65, "test_tightness.py": 20, "test_properties.py": 20,
+    "test_grad.py": 220, "test_api.py": 210, "test_safety.py": 200, "test_train.py": 180,
+    "test_compact.py": 165, "test_chatter.py": 110, "test_blockwise.py": 90,
+    "test_native.py": 85, "test_envs_mjx.py": 70, "test_tight.py": 65,
+    "test_rebound.py": 40, "test_precision.py": 40, "test_envs_velocity.py": 30,
+    "test_closed_form.py": 30, "test_properties.py": 25, "test_tightness.py": 15,
 }
 
 
