@@ -27,7 +27,9 @@ non-finite outputs and flagged states. Prints a table and writes
 with the ten worst cases, each replayable by ``--replay SEED:ROBOT``.
 ``--range chatter`` rolls the robots through
 ``jaxsafe.chatter_acceleration_range`` instead (float64 only; results named
-``..._chatter``).
+``..._chatter``); ``--range tight`` through ``jaxsafe.tight_acceleration_range``
+(float64 only; each robot's dt is traced, so both ranges run and each robot
+takes the one its dt selects).
 """
 
 from __future__ import annotations
@@ -201,7 +203,9 @@ def _float64(limits, dt):
 
 # --range: which range the robots follow (both take and return the same).
 RANGES = {"base": js.safe_acceleration_range_with_status,
-          "chatter": js.chatter_acceleration_range_with_status}
+          "chatter": js.chatter_acceleration_range_with_status,
+          "tight": js.tight_acceleration_range_with_status}
+FLOAT64_ONLY = ("chatter", "tight")
 
 
 def _check_step(limits, dt, lim64, dt64, carry, action, which: str = "base"):
@@ -451,11 +455,12 @@ def main(argv=None) -> int:
                         help="LO,HI: prediction frequencies (Hz), log-uniform between them")
     parser.add_argument("--range", choices=sorted(RANGES), default="base",
                         help="the range the robots follow: jaxsafe.safe_acceleration_range "
-                        "(base) or jaxsafe.chatter_acceleration_range (float64 only)")
+                        "(base), jaxsafe.chatter_acceleration_range or "
+                        "jaxsafe.tight_acceleration_range (both float64 only)")
     parser.add_argument("--tag", default=None)
     args = parser.parse_args(argv)
-    if args.range == "chatter" and args.dtype != "float64":
-        parser.error("--range chatter: float64 only (pass --dtype float64)")
+    if args.range in FLOAT64_ONLY and args.dtype != "float64":
+        parser.error(f"--range {args.range}: float64 only (pass --dtype float64)")
     shared = args.limits == "shared"
     freqs = _parse_freqs(args.freqs)
     dtype = np.dtype(args.dtype).type
