@@ -132,6 +132,13 @@ RANGES = {"base": js.safe_acceleration_range, "lookahead": js.lookahead_accelera
 # Ranges rated on their own rollouts (with the base range on the same states).
 OWN_ROLLOUTS = {"chatter": js.chatter_acceleration_range_with_status,
                 "tight": js.tight_acceleration_range_with_status}
+# The report's name for each range, and what it adds to the note on chattering
+# continuations.
+LABELS = {"base": "range", "lookahead": "lookahead range", "chatter": "chatter range",
+          "tight": "tight range"}
+CHATTER_NOTES = {"chatter": " (the chatter range's does).",
+                 "tight": " (the chatter range's does; the tight range takes it where dt >= "
+                          f"{js.tight.CHATTER_MIN_DT:g} s)."}
 
 
 def rate(freq: float, n: int, seed: int = 0, which: str = "base") -> dict:
@@ -191,16 +198,15 @@ def main(argv=None) -> int:
     parser.add_argument("--tag", default=None,
                         help="write tightness_TAG.md/.json (split long runs over processes)")
     args = parser.parse_args(argv)
-    which = ("lookahead" if args.lookahead else "chatter" if args.chatter
-             else "tight" if args.tight else "base")
+    which = next((name for name in ("lookahead", "chatter", "tight") if getattr(args, name)),
+                 "base")
     rows = []
     for f in (float(x) for x in args.freqs.split(",")):
         start = time.perf_counter()
         rows.append(rate(f, args.states, which=which))
         rows[-1]["seconds"] = time.perf_counter() - start
         print(rows[-1], flush=True)
-    what = {"base": "range", "lookahead": "lookahead range", "chatter": "chatter range",
-            "tight": "tight range"}[which]
+    what = LABELS[which]
     lines = [f"# Tightness: jaxsafe {what} width / exact width (iiwa, own rollouts)", "",
              f"Machine: {machine()}", "",
              "Not rated: states whose exact range is a point (the oracle's width there is",
@@ -210,9 +216,7 @@ def main(argv=None) -> int:
              f"{ALTERNATION_FLOOR:g} a_max,",
              "the oracle's least-variation continuation); the rest need an overshooting or",
              "chattering continuation, which the base range's certificates do not include"
-             + {"chatter": " (the chatter range's does).",
-                "tight": " (the chatter range's does; the tight range takes it where dt >= "
-                         f"{js.tight.CHATTER_MIN_DT:g} s)."}.get(which, "."), "",
+             + CHATTER_NOTES.get(which, "."), "",
              "| freq Hz | rated | point | oracle failed | median | p10 | min "
              "| max outside exact (rad/s^2) | smooth share | smooth median | smooth p10 |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
